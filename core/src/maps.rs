@@ -1,0 +1,93 @@
+//! Storage of the network's output maps, shared by the engine and the post-processing.
+//!
+//! The engine writes three planes of 224x224 pixels: grasp quality, grasp angle
+//! (`atan2(sin, cos) / 2`, already combined per pixel) and gripper width (the raw
+//! width head; post-processing multiplies by 150). Each precision stores them in
+//! its own element type ([`MapElem`]): f32 for the host precisions, and 16 or 8-bit
+//! fixed point with a per-plane scale for int8, where the working memory is tight.
+
+/// One element of an output map plane: encodes an f32 with a per-plane scale.
+pub trait MapElem: Copy + Default + 'static {
+    /// Stores `value` (saturating where the type is narrower).
+    fn encode(value: f32, scale: f32) -> Self;
+    /// The value this element stands for.
+    fn decode(self, scale: f32) -> f32;
+}
+
+impl MapElem for f32 {
+    #[inline(always)]
+    fn encode(value: f32, _scale: f32) -> Self {
+        value
+    }
+    #[inline(always)]
+    fn decode(self, _scale: f32) -> f32 {
+        self
+    }
+}
+
+macro_rules! fixed_point_elem {
+    ($t:ty) => {
+        impl MapElem for $t {
+            #[inline(always)]
+            fn encode(value: f32, scale: f32) -> Self {
+                let q = libm::roundf(value / scale);
+                // `as` saturates and maps NaN to 0.
+                q.clamp(<$t>::MIN as f32, <$t>::MAX as f32) as $t
+            }
+            #[inline(always)]
+            fn decode(self, scale: f32) -> f32 {
+                self as f32 * scale
+            }
+        }
+    };
+}
+fixed_point_elem!(i16);
+fixed_point_elem!(i8);
+
+/// Scales of the three planes (ignored by f32 planes).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MapScales {
+    /// Quality plane scale.
+    pub quality: f32,
+    /// Angle plane scale.
+    pub angle: f32,
+    /// Width plane scale.
+    pub width: f32,
+}
+
+impl MapScales {
+    /// Scales for f32 planes.
+    pub const UNIT: Self = Self {
+        quality: 1.0,
+        angle: 1.0,
+        width: 1.0,
+    };
+}
+
+/// The output planes of one frame, row-major 224x224 each.
+///
+/// `quality` is mutable because post-processing blurs it in place.
+pub struct GraspMaps<'a, Q: MapElem, A: MapElem, W: MapElem> {
+    /// Grasp quality.
+    pub quality: &'a mut [Q],
+    /// Grasp angle in radians, `atan2(sin, cos) / 2`.
+    pub angle: &'a [A],
+    /// Raw width head output (gripper opening / 150).
+    pub width: &'a [W],
+    /// Per-plane scales.
+    pub scales: MapScales,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fixed_point_round_trips_and_saturates() {
+        assert_eq!(i16::encode(0.5, 1.0 / 1024.0), 512);
+        assert_eq!(i16::encode(1e9, 1.0), i16::MAX);
+        assert_eq!(i8::encode(-1e9, 1.0), i8::MIN);
+        assert_eq!(i8::encode(f32::NAN, 1.0), 0);
+        assert!((i16::encode(0.3, 1e-4).decode(1e-4) - 0.3).abs() < 1e-4);
+    }
+}

@@ -1,0 +1,1 @@
+//! tfgrasp-quantize library.

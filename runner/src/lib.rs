@@ -1,0 +1,2 @@
+//! The `tfgrasp` runner: frame decoders, drawing, the simulated Panda wrist camera,
+//! and the glue between them and `tfgrasp-core`.
