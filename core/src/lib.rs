@@ -6,6 +6,7 @@
 pub mod config;
 pub mod grasp;
 pub mod maps;
+pub mod preprocess;
 
 pub use config::ModelConfig;
 pub use grasp::Grasp;

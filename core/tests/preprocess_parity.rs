@@ -1,0 +1,178 @@
+//! `prepare_depth` / `prepare_rgb` against the reference's `input` tensors.
+//!
+//! Needs the shared fixtures: `$TFGRASP_SHARED` or `<workspace>/../shared`. Fails (does
+//! not skip) when they are missing.
+
+use std::path::PathBuf;
+
+use tfgrasp_core::config::MAP_PIXELS;
+use tfgrasp_core::preprocess::{prepare_depth, prepare_rgb, Crop, DepthFrame, RgbFrame};
+
+fn shared() -> PathBuf {
+    let p = std::env::var_os("TFGRASP_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared")));
+    assert!(
+        p.join("reference").is_dir(),
+        "shared fixtures not found at {} (set TFGRASP_SHARED)",
+        p.display()
+    );
+    p
+}
+
+fn read(path: &std::path::Path) -> Vec<u8> {
+    std::fs::read(path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()))
+}
+
+fn tensor_f32(st: &safetensors::SafeTensors<'_>, name: &str) -> (Vec<usize>, Vec<f32>) {
+    let t = st
+        .tensor(name)
+        .unwrap_or_else(|e| panic!("tensor {name}: {e}"));
+    assert_eq!(t.dtype(), safetensors::Dtype::F32, "{name} dtype");
+    let v = t
+        .data()
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    (t.shape().to_vec(), v)
+}
+
+fn load_depth(path: &std::path::Path) -> (Vec<f32>, usize, usize) {
+    // `image` does not decode single-channel f32 TIFFs; its `tiff` decoder does.
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut dec = tiff::decoder::Decoder::new(std::io::BufReader::new(file))
+        .unwrap_or_else(|e| panic!("decode {}: {e}", path.display()));
+    let (w, h) = dec.dimensions().expect("tiff dimensions");
+    match dec.read_image().expect("tiff pixels") {
+        tiff::decoder::DecodingResult::F32(v) => (v, w as usize, h as usize),
+        _ => panic!("{}: not a f32 TIFF", path.display()),
+    }
+}
+
+fn load_rgb(path: &std::path::Path) -> (Vec<u8>, usize, usize) {
+    let img = image::open(path)
+        .unwrap_or_else(|e| panic!("decode {}: {e}", path.display()))
+        .into_rgb8();
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    (img.into_raw(), w, h)
+}
+
+#[test]
+fn depth_and_rgb_match_the_reference_inputs() {
+    let shared = shared();
+    let cornell = shared.join("data/cornell/01");
+    let mut checked = 0;
+    let mut worst_depth = 0f32;
+    let mut worst_rgb = 0f32;
+    for folder in [
+        "random_c24_rgbd",
+        "trained_c24_d_cornell01",
+        "trained_c48_d_cornell01",
+    ] {
+        let dir = shared.join("reference").join(folder);
+        let meta: serde_json::Value =
+            serde_json::from_slice(&read(&dir.join("meta.json"))).expect("meta.json");
+        let samples = meta["samples"].as_object().expect("samples");
+        for (sample, info) in samples {
+            let act = dir.join(format!("{sample}_activations.safetensors"));
+            let bytes = read(&act);
+            let st = safetensors::SafeTensors::deserialize(&bytes).expect("safetensors");
+            let (shape, input) = tensor_f32(&st, "input");
+            assert_eq!(&shape[2..], &[224, 224]);
+            let chans = shape[1];
+            let crop = Crop {
+                top: info["crop"]["top"].as_u64().unwrap() as usize,
+                left: info["crop"]["left"].as_u64().unwrap() as usize,
+            };
+            let centre = info["crop"]["center_row_col"].as_array().unwrap();
+            assert_eq!(
+                Crop::around(
+                    centre[0].as_i64().unwrap(),
+                    centre[1].as_i64().unwrap(),
+                    640,
+                    480
+                ),
+                Ok(crop),
+                "{folder}/{sample}: crop rule"
+            );
+
+            let (depth, w, h) = load_depth(&cornell.join(format!("{sample}d.tiff")));
+            let holes = depth
+                .iter()
+                .filter(|d| !d.is_finite() || **d == 0.0)
+                .count();
+            println!("{sample}d.tiff: {w}x{h}, {holes} hole pixels in the whole frame");
+            let mut out = vec![0f32; MAP_PIXELS];
+            let stats = prepare_depth(
+                &DepthFrame::Metres {
+                    data: &depth,
+                    width: w,
+                    height: h,
+                },
+                crop,
+                &mut out,
+            )
+            .unwrap();
+            assert_eq!(stats.filled, 0, "{sample}: holes in the crop");
+            let err = out
+                .iter()
+                .zip(&input[..MAP_PIXELS])
+                .map(|(a, b)| (a - b).abs())
+                .fold(0f32, f32::max);
+            println!("{folder}/{sample}: depth max-abs error {err:e}");
+            assert!(err <= 1e-5, "{folder}/{sample}: depth error {err}");
+            worst_depth = worst_depth.max(err);
+
+            if chans == 4 {
+                let (rgb, w, h) = load_rgb(&cornell.join(format!("{sample}r.png")));
+                let mut out = vec![0f32; 3 * MAP_PIXELS];
+                prepare_rgb(
+                    &RgbFrame {
+                        data: &rgb,
+                        width: w,
+                        height: h,
+                    },
+                    crop,
+                    &mut out,
+                )
+                .unwrap();
+                let err = out
+                    .iter()
+                    .zip(&input[MAP_PIXELS..])
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0f32, f32::max);
+                println!("{folder}/{sample}: rgb max-abs error {err:e}");
+                assert!(err <= 1e-5, "{folder}/{sample}: rgb error {err}");
+                worst_rgb = worst_rgb.max(err);
+            } else {
+                assert_eq!(chans, 1);
+            }
+            checked += 1;
+        }
+    }
+    println!("worst depth error {worst_depth:e}, worst rgb error {worst_rgb:e}");
+    assert_eq!(checked, 8);
+}
+
+/// The Cornell depth frames are already inpainted: no NaN, infinite or zero pixels.
+#[test]
+fn cornell_tiffs_have_no_holes() {
+    let dir = shared().join("data/cornell/01");
+    let mut files = 0;
+    let mut holes = 0;
+    for entry in std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())) {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "tiff") {
+            let (d, _, _) = load_depth(&path);
+            let n = d.iter().filter(|d| !d.is_finite() || **d == 0.0).count();
+            if n > 0 {
+                println!("{}: {n} holes", path.display());
+            }
+            holes += n;
+            files += 1;
+        }
+    }
+    println!("{files} tiffs, {holes} hole pixels");
+    assert!(files > 0);
+    assert_eq!(holes, 0);
+}
