@@ -1,2 +1,5 @@
 //! The `tfgrasp` runner: frame decoders, drawing, the simulated Panda wrist camera,
 //! and the glue between them and `tfgrasp-core`.
+
+pub mod draw;
+pub mod frame;
