@@ -1,1 +1,2 @@
 //! tfgrasp-quantize library.
+pub mod checkpoint;
