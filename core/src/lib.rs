@@ -6,6 +6,7 @@
 pub mod config;
 pub mod grasp;
 pub mod maps;
+pub mod postprocess;
 pub mod preprocess;
 
 pub use config::ModelConfig;

@@ -1,0 +1,848 @@
+//! From the network's output maps to grasps, as the reference post-processes them.
+//!
+//! The reference (TF-Grasp's `post_process_output` and GG-CNN's `detect_grasps`):
+//!
+//! 1. angle map `atan2(sin, cos) / 2`, width map `width * 150`;
+//! 2. Gaussian blur (scikit-image `gaussian`, i.e. scipy `gaussian_filter`, mode
+//!    `'nearest'`, truncate 4): sigma 2 on quality and angle, sigma 1 on width;
+//! 3. grasp centres are `peak_local_max(quality, min_distance=20, threshold_abs=0.2,
+//!    num_peaks=N)` (scikit-image >= 0.18 semantics), strongest first;
+//! 4. a grasp at pixel `p` has angle `angle[p]`, length `width[p]`, jaw size length / 2.
+//!
+//! [`detect_grasps`] does all of it without a scratch plane: it blurs the quality plane
+//! in place with a line buffer on the stack, evaluates the blurred angle and width only
+//! at the detected centres, and finds the peaks with a few scans of the quality plane
+//! instead of a maximum-filtered copy.
+
+use crate::config::{IMAGE_SIZE, MAP_PIXELS};
+use crate::grasp::Grasp;
+use crate::maps::{GraspMaps, MapElem};
+
+const SIDE: usize = IMAGE_SIZE;
+
+/// Largest Gaussian radius (`int(truncate * sigma + 0.5)`) the fixed kernel holds.
+pub const MAX_RADIUS: usize = 32;
+
+/// Post-processing parameters; [`Default`] gives the reference's values.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct PostParams {
+    /// Gaussian sigma of the quality blur, in pixels (reference: 2).
+    pub quality_sigma: f32,
+    /// Gaussian sigma of the angle blur (reference: 2).
+    pub angle_sigma: f32,
+    /// Gaussian sigma of the width blur (reference: 1).
+    pub width_sigma: f32,
+    /// Kernel radius in sigmas, scipy's `truncate` (reference: 4).
+    pub truncate: f32,
+    /// Half side of the peak window; also the excluded border and the minimum
+    /// Chebyshev spacing of peaks (reference: 20).
+    pub min_distance: usize,
+    /// A peak's blurred quality must be strictly above this (reference: 0.2).
+    pub threshold: f32,
+    /// Gripper opening in pixels per unit of the width head (reference: 150).
+    pub width_scale: f32,
+}
+
+impl Default for PostParams {
+    fn default() -> Self {
+        Self {
+            quality_sigma: 2.0,
+            angle_sigma: 2.0,
+            width_sigma: 1.0,
+            truncate: 4.0,
+            min_distance: 20,
+            threshold: 0.2,
+            width_scale: 150.0,
+        }
+    }
+}
+
+/// One of the three output planes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Plane {
+    /// The quality plane.
+    Quality,
+    /// The angle plane.
+    Angle,
+    /// The width plane.
+    Width,
+}
+
+/// One of the [`PostParams`] fields.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Param {
+    /// [`PostParams::quality_sigma`].
+    QualitySigma,
+    /// [`PostParams::angle_sigma`].
+    AngleSigma,
+    /// [`PostParams::width_sigma`].
+    WidthSigma,
+    /// [`PostParams::truncate`].
+    Truncate,
+    /// [`PostParams::threshold`].
+    Threshold,
+    /// [`PostParams::width_scale`].
+    WidthScale,
+}
+
+/// Why the maps could not be post-processed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum PostError {
+    /// A plane does not hold 224 * 224 elements.
+    PlaneLength {
+        /// Which plane.
+        plane: Plane,
+        /// Elements required.
+        expected: usize,
+        /// Elements the plane holds.
+        found: usize,
+    },
+    /// A parameter is NaN, or negative / infinite where that makes no sense.
+    InvalidParam(Param),
+    /// A blur's radius `int(truncate * sigma + 0.5)` exceeds [`MAX_RADIUS`].
+    KernelTooLarge {
+        /// The sigma that asked for it.
+        param: Param,
+        /// The radius it asked for (saturated).
+        radius: usize,
+    },
+}
+
+impl core::fmt::Display for PostError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            Self::PlaneLength {
+                plane,
+                expected,
+                found,
+            } => write!(
+                f,
+                "{plane:?} plane holds {found} elements, {expected} are needed"
+            ),
+            Self::InvalidParam(p) => write!(f, "post-processing parameter {p:?} is invalid"),
+            Self::KernelTooLarge { param, radius } => write!(
+                f,
+                "{param:?} asks for a Gaussian radius of {radius}, at most {MAX_RADIUS} is supported"
+            ),
+        }
+    }
+}
+
+/// The angle plane's per-pixel value: `atan2(sin, cos) / 2`, in `[-pi/2, pi/2]`.
+#[inline]
+pub fn pixel_angle(cos: f32, sin: f32) -> f32 {
+    libm::atan2f(sin, cos) / 2.0
+}
+
+/// A normalised, symmetric Gaussian: `w[0]` is the centre, `w[k]` the weight at `±k`.
+struct Kernel {
+    w: [f32; MAX_RADIUS + 1],
+    radius: usize,
+}
+
+impl Kernel {
+    /// scipy's `_gaussian_kernel1d`: radius `int(truncate * sigma + 0.5)`, weights
+    /// `exp(-x^2 / (2 sigma^2))` normalised to sum 1 (computed in f64). A sigma of at most
+    /// 1e-15 is the identity, as scipy skips such axes.
+    fn new(sigma: f32, truncate: f32, param: Param) -> Result<Self, PostError> {
+        if !(sigma >= 0.0 && sigma.is_finite()) {
+            return Err(PostError::InvalidParam(param));
+        }
+        let mut w = [0f32; MAX_RADIUS + 1];
+        if (sigma as f64) <= 1e-15 {
+            w[0] = 1.0;
+            return Ok(Self { w, radius: 0 });
+        }
+        let r = libm::floor(truncate as f64 * sigma as f64 + 0.5);
+        // `as` saturates; anything past MAX_RADIUS is refused anyway.
+        let radius = r as usize;
+        if radius > MAX_RADIUS {
+            return Err(PostError::KernelTooLarge { param, radius });
+        }
+        let mut phi = [0f64; MAX_RADIUS + 1];
+        let s2 = sigma as f64 * sigma as f64;
+        let mut sum = 0.0;
+        for (k, p) in phi.iter_mut().enumerate().take(radius + 1) {
+            let x = k as f64;
+            *p = libm::exp(-0.5 / s2 * x * x);
+            sum += if k == 0 { *p } else { 2.0 * *p };
+        }
+        for (wk, p) in w.iter_mut().zip(phi).take(radius + 1) {
+            *wk = (p / sum) as f32;
+        }
+        Ok(Self { w, radius })
+    }
+
+    /// The blurred value at `i` of a line read through `at` (indices clamped to the
+    /// line: scipy's mode `'nearest'`), summed as scipy's symmetric correlation does.
+    #[inline]
+    fn apply(&self, i: usize, at: impl Fn(usize) -> f32) -> f32 {
+        let mut acc = self.w[0] * at(i);
+        for k in 1..=self.radius.min(MAX_RADIUS) {
+            let lo = i.saturating_sub(k);
+            let hi = (i + k).min(SIDE - 1);
+            acc += (at(hi) + at(lo)) * self.w[k];
+        }
+        acc
+    }
+}
+
+/// `a > b`; false when either is NaN, so NaN is never above anything and nothing is
+/// above NaN.
+#[inline(always)]
+fn above(a: f32, b: f32) -> bool {
+    a > b
+}
+
+fn plane<T>(p: &[T], which: Plane) -> Result<&[T; MAP_PIXELS], PostError> {
+    p.try_into().map_err(|_| PostError::PlaneLength {
+        plane: which,
+        expected: MAP_PIXELS,
+        found: p.len(),
+    })
+}
+
+/// Blurs a 224x224 plane in place, axis 0 (down the columns) first, then axis 1, as
+/// scipy does; the intermediate is stored in the plane's own element type.
+fn blur_in_place<Q: MapElem>(p: &mut [Q; MAP_PIXELS], scale: f32, k: &Kernel) {
+    if k.radius == 0 {
+        return;
+    }
+    let mut line = [0f32; SIDE];
+    for c in 0..SIDE {
+        for (r, l) in line.iter_mut().enumerate() {
+            *l = p[r * SIDE + c].decode(scale);
+        }
+        for r in 0..SIDE {
+            p[r * SIDE + c] = Q::encode(k.apply(r, |i| line[i]), scale);
+        }
+    }
+    for row in p.chunks_exact_mut(SIDE) {
+        for (l, v) in line.iter_mut().zip(row.iter()) {
+            *l = v.decode(scale);
+        }
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = Q::encode(k.apply(c, |i| line[i]), scale);
+        }
+    }
+}
+
+/// The blurred value of a plane at one pixel (same order of axes as [`blur_in_place`],
+/// without storing the intermediate).
+fn blur_at<A: MapElem>(p: &[A; MAP_PIXELS], scale: f32, k: &Kernel, r: usize, c: usize) -> f32 {
+    let px = |rr: usize, cc: usize| p[rr * SIDE + cc].decode(scale);
+    let column = |cc: usize| k.apply(r, |rr| px(rr, cc));
+    k.apply(c, column)
+}
+
+/// Finds grasps in `maps` as the reference does, strongest first, into `out` (cleared
+/// first; at most its capacity `N`, the reference's `num_peaks`).
+///
+/// * `maps.quality` is blurred in place (Gaussian, sigma `quality_sigma`, scipy
+///   semantics: mode `'nearest'`, radius `int(truncate * sigma + 0.5)`, normalised
+///   weights, axis 0 then axis 1). For i16/i8 planes the blurred values, including the
+///   result of the first axis, are re-encoded at the plane's scale.
+/// * Peaks are exactly scikit-image's `peak_local_max(q, min_distance, threshold_abs =
+///   threshold, num_peaks = N)` with its defaults: a pixel is a candidate if it equals
+///   the maximum of its `(2 * min_distance + 1)^2` window (clipped to the plane, which is
+///   what mode `'nearest'` amounts to) and is strictly above `threshold`; a border of
+///   `min_distance` pixels is excluded; a constant plane has no peaks; candidates are
+///   taken strongest first, ties in raster order, and one closer than `min_distance`
+///   (Chebyshev, strictly) to an already accepted peak is dropped. With `min_distance`
+///   0 every pixel above the threshold is a candidate (scikit-image's 1-pixel
+///   footprint). NaN pixels are never peaks and never beat a candidate in its window.
+/// * For each peak the angle and width planes are blurred at that pixel only (sigmas
+///   `angle_sigma` and `width_sigma`): `length = width_scale * width`, `jaw = length / 2`,
+///   `quality` is the blurred quality.
+///
+/// # Memory and time
+///
+/// No plane-sized scratch and no candidate list: the accepted peaks are found one
+/// scan of the plane at a time, each scan looking for the strongest candidate that
+/// comes after the last accepted one in (quality, raster) order and keeps its spacing.
+/// That is the same greedy as scikit-image's `ensure_spacing`, so plateaus with any
+/// number of tied candidates stay exact. A scan tests the 3x3 neighbourhood first (a
+/// window maximum is a 3x3 maximum) and the full window only for a pixel that would
+/// beat the scan's best so far.
+pub fn detect_grasps<Q: MapElem, A: MapElem, W: MapElem, const N: usize>(
+    maps: &mut GraspMaps<'_, Q, A, W>,
+    params: &PostParams,
+    out: &mut heapless::Vec<Grasp, N>,
+) -> Result<(), PostError> {
+    out.clear();
+    let angle = plane(maps.angle, Plane::Angle)?;
+    let width = plane(maps.width, Plane::Width)?;
+    let found = maps.quality.len();
+    let quality: &mut [Q; MAP_PIXELS] =
+        (&mut *maps.quality)
+            .try_into()
+            .map_err(|_| PostError::PlaneLength {
+                plane: Plane::Quality,
+                expected: MAP_PIXELS,
+                found,
+            })?;
+    if !(params.truncate >= 0.0 && params.truncate.is_finite()) {
+        return Err(PostError::InvalidParam(Param::Truncate));
+    }
+    if params.threshold.is_nan() {
+        return Err(PostError::InvalidParam(Param::Threshold));
+    }
+    if !params.width_scale.is_finite() {
+        return Err(PostError::InvalidParam(Param::WidthScale));
+    }
+    let kq = Kernel::new(params.quality_sigma, params.truncate, Param::QualitySigma)?;
+    let ka = Kernel::new(params.angle_sigma, params.truncate, Param::AngleSigma)?;
+    let kw = Kernel::new(params.width_sigma, params.truncate, Param::WidthSigma)?;
+    let scales = maps.scales;
+
+    blur_in_place(quality, scales.quality, &kq);
+    let quality: &[Q; MAP_PIXELS] = quality;
+    let q = |r: usize, c: usize| quality[r * SIDE + c].decode(scales.quality);
+
+    let md = params.min_distance;
+    // Rows and columns outside the excluded border.
+    let (lo, hi) = (md, SIDE.saturating_sub(md));
+    if lo >= hi || N == 0 {
+        return Ok(());
+    }
+    // scikit-image: a plane equal to its maximum filter everywhere, i.e. a constant
+    // plane, has no peaks (not applied to the 1-pixel footprint of min_distance 0).
+    let first = q(0, 0);
+    if md > 0 && quality.iter().all(|v| v.decode(scales.quality) == first) {
+        return Ok(());
+    }
+
+    let is_window_max = |r: usize, c: usize, v: f32| -> bool {
+        if md == 0 {
+            return true;
+        }
+        // 3x3 first (md >= 1 keeps these inside the plane), then the whole window.
+        for rr in r - 1..=r + 1 {
+            for cc in c - 1..=c + 1 {
+                if q(rr, cc) > v {
+                    return false;
+                }
+            }
+        }
+        let (r0, r1) = (r.saturating_sub(md), (r + md).min(SIDE - 1));
+        let (c0, c1) = (c.saturating_sub(md), (c + md).min(SIDE - 1));
+        (r0..=r1).all(|rr| (c0..=c1).all(|cc| !above(q(rr, cc), v)))
+    };
+
+    let mut accepted: heapless::Vec<(usize, usize), N> = heapless::Vec::new();
+    // (quality, raster index) of the last accepted peak.
+    let mut last: Option<(f32, usize)> = None;
+    while !out.is_full() {
+        let mut best: Option<(f32, usize, usize)> = None;
+        for r in lo..hi {
+            for c in lo..hi {
+                let v = q(r, c);
+                if !above(v, params.threshold) {
+                    continue;
+                }
+                let idx = r * SIDE + c;
+                if let Some((lv, li)) = last {
+                    // Only candidates after the last accepted one in the greedy's order.
+                    if !(v < lv || (v == lv && idx > li)) {
+                        continue;
+                    }
+                }
+                // Raster order: an equal value found later never beats the best.
+                if best.is_some_and(|(bv, _, _)| !above(v, bv)) {
+                    continue;
+                }
+                let spaced = accepted
+                    .iter()
+                    .all(|&(ar, ac)| r.abs_diff(ar).max(c.abs_diff(ac)) >= md);
+                if spaced && is_window_max(r, c, v) {
+                    best = Some((v, r, c));
+                }
+            }
+        }
+        let Some((v, r, c)) = best else { break };
+        last = Some((v, r * SIDE + c));
+        let length = params.width_scale * blur_at(width, scales.width, &kw, r, c);
+        let grasp = Grasp {
+            row: r as f32,
+            col: c as f32,
+            angle: blur_at(angle, scales.angle, &ka, r, c),
+            length,
+            jaw: length / 2.0,
+            quality: v,
+        };
+        if out.push(grasp).is_err() || accepted.push((r, c)).is_err() {
+            break;
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    extern crate std;
+    use super::*;
+    use crate::maps::MapScales;
+    use std::vec;
+    use std::vec::Vec;
+
+    /// A deterministic pseudo-random stream in [0, 1).
+    fn lcg(seed: &mut u64) -> f32 {
+        *seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (*seed >> 40) as f32 / (1u64 << 24) as f32
+    }
+
+    fn bump(q: &mut [f32], r0: f32, c0: f32, amp: f32, s: f32) {
+        for r in 0..SIDE {
+            for c in 0..SIDE {
+                let d2 = (r as f32 - r0).powi(2) + (c as f32 - c0).powi(2);
+                q[r * SIDE + c] += amp * libm::expf(-d2 / (2.0 * s * s));
+            }
+        }
+    }
+
+    fn run<const N: usize>(
+        q: &mut [f32],
+        a: &[f32],
+        w: &[f32],
+        p: &PostParams,
+    ) -> Result<heapless::Vec<Grasp, N>, PostError> {
+        let mut maps = GraspMaps {
+            quality: q,
+            angle: a,
+            width: w,
+            scales: MapScales::UNIT,
+        };
+        let mut out = heapless::Vec::new();
+        detect_grasps(&mut maps, p, &mut out)?;
+        Ok(out)
+    }
+
+    /// A literal port of scikit-image's `peak_local_max` (footprint of ones, mode
+    /// 'nearest', exclude_border = min_distance, stable sort, `ensure_spacing`).
+    fn reference_peaks(q: &[f32], md: usize, thr: f32, num: usize) -> Vec<(usize, usize)> {
+        let n = SIDE;
+        let mut mask = vec![false; n * n];
+        if md == 0 {
+            for i in 0..n * n {
+                mask[i] = q[i] > thr;
+            }
+        } else {
+            // Separable maximum filter (exact for a rectangular footprint).
+            let mut rows = vec![f32::NEG_INFINITY; n * n];
+            for r in 0..n {
+                for c in 0..n {
+                    let win = c.saturating_sub(md)..=(c + md).min(n - 1);
+                    rows[r * n + c] = win
+                        .map(|cc| q[r * n + cc])
+                        .fold(f32::NEG_INFINITY, f32::max);
+                }
+            }
+            let mut maxf = vec![f32::NEG_INFINITY; n * n];
+            for r in 0..n {
+                for c in 0..n {
+                    let win = r.saturating_sub(md)..=(r + md).min(n - 1);
+                    maxf[r * n + c] = win
+                        .map(|rr| rows[rr * n + c])
+                        .fold(f32::NEG_INFINITY, f32::max);
+                }
+            }
+            for i in 0..n * n {
+                mask[i] = q[i] == maxf[i];
+            }
+            if mask.iter().all(|&m| m) {
+                mask.iter_mut().for_each(|m| *m = false);
+            }
+            for i in 0..n * n {
+                mask[i] &= q[i] > thr;
+            }
+            for r in 0..n {
+                for c in 0..n {
+                    if r < md || r >= n - md || c < md || c >= n - md {
+                        mask[r * n + c] = false;
+                    }
+                }
+            }
+        }
+        let mut coords: Vec<usize> = (0..n * n).filter(|&i| mask[i]).collect();
+        coords.sort_by(|&a, &b| q[b].partial_cmp(&q[a]).unwrap());
+        let mut acc: Vec<(usize, usize)> = Vec::new();
+        for i in coords {
+            let (r, c) = (i / n, i % n);
+            if acc
+                .iter()
+                .all(|&(ar, ac)| r.abs_diff(ar).max(c.abs_diff(ac)) >= md)
+            {
+                acc.push((r, c));
+                if acc.len() >= num {
+                    break;
+                }
+            }
+        }
+        acc
+    }
+
+    fn no_blur() -> PostParams {
+        PostParams {
+            quality_sigma: 0.0,
+            angle_sigma: 0.0,
+            width_sigma: 0.0,
+            ..PostParams::default()
+        }
+    }
+
+    fn check_against_reference(q: &[f32], p: &PostParams) {
+        let zeros = vec![0f32; MAP_PIXELS];
+        let mut qq = q.to_vec();
+        let got = run::<12>(&mut qq, &zeros, &zeros, p).unwrap();
+        let want = reference_peaks(q, p.min_distance, p.threshold, 12);
+        let got: Vec<(usize, usize)> = got
+            .iter()
+            .map(|g| (g.row as usize, g.col as usize))
+            .collect();
+        assert_eq!(got, want);
+    }
+
+    #[test]
+    fn kernel_matches_scipy() {
+        // scipy.ndimage._gaussian_kernel1d(2.0, 0, 8)
+        let k = Kernel::new(2.0, 4.0, Param::QualitySigma).unwrap();
+        assert_eq!(k.radius, 8);
+        let want = [
+            0.19947465, 0.17603576, 0.12098749, 0.06475994, 0.02699596, 0.0087643, 0.00221596,
+            0.00043635, 6.692e-05,
+        ];
+        for (a, b) in k.w.iter().zip(want) {
+            assert!((a - b).abs() < 1e-7, "{a} vs {b}");
+        }
+        assert_eq!(Kernel::new(1.0, 4.0, Param::WidthSigma).unwrap().radius, 4);
+        assert_eq!(Kernel::new(1.1, 4.0, Param::WidthSigma).unwrap().radius, 4);
+        assert_eq!(Kernel::new(1.2, 4.0, Param::WidthSigma).unwrap().radius, 5);
+    }
+
+    #[test]
+    fn blur_matches_a_direct_2d_convolution() {
+        let mut seed = 7;
+        let plane: Vec<f32> = (0..MAP_PIXELS).map(|_| lcg(&mut seed)).collect();
+        let k = Kernel::new(2.0, 4.0, Param::QualitySigma).unwrap();
+        let mut blurred: [f32; MAP_PIXELS] = plane.clone().try_into().unwrap();
+        blur_in_place(&mut blurred, 1.0, &k);
+        let src: &[f32; MAP_PIXELS] = plane.as_slice().try_into().unwrap();
+        let rad = k.radius as i64;
+        let mut worst = 0f64;
+        for (r, c) in [(0, 0), (3, 200), (100, 100), (223, 223), (57, 1)] {
+            let mut acc = 0f64;
+            for dr in -rad..=rad {
+                for dc in -rad..=rad {
+                    let rr = (r as i64 + dr).clamp(0, 223) as usize;
+                    let cc = (c as i64 + dc).clamp(0, 223) as usize;
+                    let w = k.w[dr.unsigned_abs() as usize] as f64
+                        * k.w[dc.unsigned_abs() as usize] as f64;
+                    acc += w * plane[rr * SIDE + cc] as f64;
+                }
+            }
+            worst = worst.max((blurred[r * SIDE + c] as f64 - acc).abs());
+            worst = worst.max((blur_at(src, 1.0, &k, r, c) as f64 - acc).abs());
+        }
+        assert!(worst < 1e-6, "{worst}");
+    }
+
+    #[test]
+    fn single_bump_gives_one_grasp_at_its_centre() {
+        let mut q = vec![0f32; MAP_PIXELS];
+        bump(&mut q, 90.0, 130.0, 0.9, 6.0);
+        let a = vec![0.3f32; MAP_PIXELS];
+        let w = vec![0.2f32; MAP_PIXELS];
+        let g = run::<5>(&mut q, &a, &w, &PostParams::default()).unwrap();
+        assert_eq!(g.len(), 1);
+        let g = g[0];
+        assert_eq!((g.row, g.col), (90.0, 130.0));
+        assert!((g.angle - 0.3).abs() < 1e-6);
+        assert!((g.length - 30.0).abs() < 1e-4);
+        assert!((g.jaw - 15.0).abs() < 1e-4);
+        // Blurring a sigma-6 bump with sigma 2: peak amp * 36 / 40.
+        assert!(
+            (g.quality - 0.9 * 36.0 / 40.0).abs() < 2e-3,
+            "{}",
+            g.quality
+        );
+    }
+
+    #[test]
+    fn threshold_is_strict() {
+        let mut q = vec![0f32; MAP_PIXELS];
+        q[100 * SIDE + 100] = 0.5;
+        let z = vec![0f32; MAP_PIXELS];
+        let mut p = no_blur();
+        p.threshold = 0.5;
+        assert!(run::<5>(&mut q.clone(), &z, &z, &p).unwrap().is_empty());
+        p.threshold = 0.4999;
+        assert_eq!(run::<5>(&mut q, &z, &z, &p).unwrap().len(), 1);
+    }
+
+    #[test]
+    fn border_is_excluded() {
+        let z = vec![0f32; MAP_PIXELS];
+        let p = no_blur();
+        for (r, c, found) in [
+            (19, 100, false),
+            (20, 100, true),
+            (100, 203, true),
+            (100, 204, false),
+            (203, 20, true),
+            (5, 5, false),
+        ] {
+            let mut q = vec![0f32; MAP_PIXELS];
+            q[r * SIDE + c] = 0.9;
+            let g = run::<5>(&mut q, &z, &z, &p).unwrap();
+            assert_eq!(g.len(), found as usize, "({r}, {c})");
+        }
+        // A border maximum also hides weaker interior pixels within its window.
+        let mut q = vec![0f32; MAP_PIXELS];
+        q[10 * SIDE + 100] = 0.9;
+        q[25 * SIDE + 100] = 0.8;
+        q[46 * SIDE + 100] = 0.7;
+        let g = run::<5>(&mut q, &z, &z, &p).unwrap();
+        assert_eq!(g.len(), 1);
+        assert_eq!((g[0].row, g[0].col), (46.0, 100.0));
+    }
+
+    #[test]
+    fn close_peaks_keep_the_stronger() {
+        let z = vec![0f32; MAP_PIXELS];
+        // Distinct values: the weaker is not a window maximum.
+        let mut q = vec![0f32; MAP_PIXELS];
+        bump(&mut q, 100.0, 100.0, 0.8, 3.0);
+        bump(&mut q, 100.0, 112.0, 0.9, 3.0);
+        let g = run::<5>(&mut q, &z, &z, &PostParams::default()).unwrap();
+        assert_eq!(g.len(), 1);
+        assert_eq!((g[0].row, g[0].col), (100.0, 112.0));
+        // Equal values 19 px apart (both window maxima): the first in raster order stays.
+        let p = no_blur();
+        let mut q = vec![0f32; MAP_PIXELS];
+        q[100 * SIDE + 119] = 0.6;
+        q[101 * SIDE + 100] = 0.6;
+        let g = run::<5>(&mut q, &z, &z, &p).unwrap();
+        assert_eq!(g.len(), 1);
+        assert_eq!((g[0].row, g[0].col), (100.0, 119.0));
+        // Exactly min_distance apart: both stay.
+        q[101 * SIDE + 100] = 0.0;
+        q[120 * SIDE + 100] = 0.6;
+        let g = run::<5>(&mut q, &z, &z, &p).unwrap();
+        assert_eq!(g.len(), 2);
+        // Strongest first.
+        q[160 * SIDE + 160] = 0.7;
+        let g = run::<5>(&mut q, &z, &z, &p).unwrap();
+        let rc: Vec<_> = g.iter().map(|g| (g.row, g.col)).collect();
+        assert_eq!(rc, [(160.0, 160.0), (100.0, 119.0), (120.0, 100.0)]);
+        // Capacity limits the count, keeping the strongest.
+        let g = run::<2>(&mut q, &z, &z, &p).unwrap();
+        assert_eq!(g.len(), 2);
+        assert_eq!((g[1].row, g[1].col), (100.0, 119.0));
+    }
+
+    #[test]
+    fn constant_planes_have_no_peaks() {
+        let z = vec![0f32; MAP_PIXELS];
+        let mut q = vec![0.7f32; MAP_PIXELS];
+        assert!(run::<5>(&mut q, &z, &z, &PostParams::default())
+            .unwrap()
+            .is_empty());
+        // ... but min_distance 0 (a 1-pixel footprint) takes every pixel above threshold.
+        let mut p = no_blur();
+        p.min_distance = 0;
+        let g = run::<3>(&mut q, &z, &z, &p).unwrap();
+        let rc: Vec<_> = g.iter().map(|g| (g.row, g.col)).collect();
+        assert_eq!(rc, [(0.0, 0.0), (0.0, 1.0), (0.0, 2.0)]);
+    }
+
+    #[test]
+    fn plateaus_stay_exact() {
+        let p = no_blur();
+        // A large plateau: thousands of tied window maxima.
+        let mut q = vec![0.1f32; MAP_PIXELS];
+        for r in 30..190 {
+            for c in 25..200 {
+                q[r * SIDE + c] = 0.5;
+            }
+        }
+        check_against_reference(&q, &p);
+        let zeros = vec![0f32; MAP_PIXELS];
+        let g = run::<12>(&mut q.clone(), &zeros, &zeros, &p).unwrap();
+        assert_eq!(g.len(), 12);
+        assert_eq!((g[0].row, g[0].col, g[1].col), (30.0, 25.0, 45.0));
+        // Nested plateaus and a higher ridge.
+        for r in 60..70 {
+            for c in 20..204 {
+                q[r * SIDE + c] = 0.8;
+            }
+        }
+        check_against_reference(&q, &p);
+        // Quantised noise: many ties at every level.
+        let mut seed = 3;
+        let q: Vec<f32> = (0..MAP_PIXELS)
+            .map(|_| libm::floorf(lcg(&mut seed) * 6.0) / 5.0)
+            .collect();
+        check_against_reference(&q, &p);
+        for md in [0, 1, 2, 5, 20, 111, 112, 500] {
+            let pp = PostParams {
+                min_distance: md,
+                ..p
+            };
+            check_against_reference(&q, &pp);
+        }
+    }
+
+    #[test]
+    fn random_smooth_maps_match_the_reference_port() {
+        let mut seed = 11;
+        for _ in 0..4 {
+            let mut q = vec![0f32; MAP_PIXELS];
+            for _ in 0..12 {
+                let (r, c) = (lcg(&mut seed) * 224.0, lcg(&mut seed) * 224.0);
+                bump(&mut q, r, c, lcg(&mut seed), 2.0 + 8.0 * lcg(&mut seed));
+            }
+            // Blur with the real kernel, then compare the peak search alone.
+            let zeros = vec![0f32; MAP_PIXELS];
+            let mut blurred = q.clone();
+            let g = run::<12>(&mut blurred, &zeros, &zeros, &PostParams::default()).unwrap();
+            let want = reference_peaks(&blurred, 20, 0.2, 12);
+            let got: Vec<_> = g.iter().map(|g| (g.row as usize, g.col as usize)).collect();
+            assert_eq!(got, want);
+        }
+    }
+
+    #[test]
+    fn fixed_point_planes_work() {
+        let mut qf = vec![0f32; MAP_PIXELS];
+        bump(&mut qf, 70.0, 150.0, 0.9, 5.0);
+        bump(&mut qf, 150.0, 60.0, 0.6, 5.0);
+        let af = vec![-0.4f32; MAP_PIXELS];
+        let wf = vec![0.25f32; MAP_PIXELS];
+        let want = run::<5>(&mut qf.clone(), &af, &wf, &PostParams::default()).unwrap();
+        assert_eq!(want.len(), 2);
+
+        let scales = MapScales {
+            quality: 1.0 / 16384.0,
+            angle: 1.0 / 8192.0,
+            width: 1.0 / 16384.0,
+        };
+        let mut q16: Vec<i16> = qf.iter().map(|&v| i16::encode(v, scales.quality)).collect();
+        let a16: Vec<i16> = af.iter().map(|&v| i16::encode(v, scales.angle)).collect();
+        let w8: Vec<i8> = wf.iter().map(|&v| i8::encode(v, 1.0 / 127.0)).collect();
+        let mut maps = GraspMaps {
+            quality: &mut q16,
+            angle: &a16,
+            width: &w8,
+            scales: MapScales {
+                width: 1.0 / 127.0,
+                ..scales
+            },
+        };
+        let mut got: heapless::Vec<Grasp, 5> = heapless::Vec::new();
+        detect_grasps(&mut maps, &PostParams::default(), &mut got).unwrap();
+        assert_eq!(got.len(), 2);
+        for (g, w) in got.iter().zip(&want) {
+            assert_eq!((g.row, g.col), (w.row, w.col));
+            assert!((g.quality - w.quality).abs() < 1e-3);
+            assert!((g.angle - w.angle).abs() < 1e-3);
+            assert!((g.length - w.length).abs() < 150.0 / 127.0);
+        }
+
+        // i8 quality: coarse, with plateaus at the top of each bump; still finds both.
+        let qs = 1.0 / 127.0;
+        let mut q8: Vec<i8> = qf.iter().map(|&v| i8::encode(v, qs)).collect();
+        let mut maps = GraspMaps {
+            quality: &mut q8,
+            angle: &a16,
+            width: &w8,
+            scales: MapScales {
+                quality: qs,
+                width: 1.0 / 127.0,
+                ..scales
+            },
+        };
+        detect_grasps(&mut maps, &PostParams::default(), &mut got).unwrap();
+        assert_eq!(got.len(), 2);
+        assert!((got[0].row - 70.0).abs() <= 2.0 && (got[0].col - 150.0).abs() <= 2.0);
+        assert!((got[1].row - 150.0).abs() <= 2.0 && (got[1].col - 60.0).abs() <= 2.0);
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let z = vec![0f32; MAP_PIXELS];
+        let p = PostParams::default();
+        let mut q = vec![0f32; MAP_PIXELS - 1];
+        assert_eq!(
+            run::<5>(&mut q, &z, &z, &p),
+            Err(PostError::PlaneLength {
+                plane: Plane::Quality,
+                expected: MAP_PIXELS,
+                found: MAP_PIXELS - 1
+            })
+        );
+        let mut q = vec![0f32; MAP_PIXELS];
+        assert!(matches!(
+            run::<5>(&mut q, &z[1..], &z, &p),
+            Err(PostError::PlaneLength {
+                plane: Plane::Angle,
+                ..
+            })
+        ));
+        assert!(matches!(
+            run::<5>(&mut q, &z, &[], &p),
+            Err(PostError::PlaneLength {
+                plane: Plane::Width,
+                ..
+            })
+        ));
+        let bad = |f: fn(&mut PostParams)| {
+            let mut p = PostParams::default();
+            f(&mut p);
+            run::<5>(&mut vec![0f32; MAP_PIXELS], &z, &z, &p)
+        };
+        assert_eq!(
+            bad(|p| p.quality_sigma = f32::NAN),
+            Err(PostError::InvalidParam(Param::QualitySigma))
+        );
+        assert_eq!(
+            bad(|p| p.angle_sigma = -1.0),
+            Err(PostError::InvalidParam(Param::AngleSigma))
+        );
+        assert_eq!(
+            bad(|p| p.width_sigma = f32::INFINITY),
+            Err(PostError::InvalidParam(Param::WidthSigma))
+        );
+        assert_eq!(
+            bad(|p| p.truncate = f32::NAN),
+            Err(PostError::InvalidParam(Param::Truncate))
+        );
+        assert_eq!(
+            bad(|p| p.threshold = f32::NAN),
+            Err(PostError::InvalidParam(Param::Threshold))
+        );
+        assert_eq!(
+            bad(|p| p.width_scale = f32::NAN),
+            Err(PostError::InvalidParam(Param::WidthScale))
+        );
+        assert_eq!(
+            bad(|p| p.quality_sigma = 9.0),
+            Err(PostError::KernelTooLarge {
+                param: Param::QualitySigma,
+                radius: 36
+            })
+        );
+        assert!(matches!(
+            bad(|p| p.truncate = 1e30),
+            Err(PostError::KernelTooLarge { .. })
+        ));
+        // NaN maps are no error and give no peaks.
+        let mut q = vec![f32::NAN; MAP_PIXELS];
+        assert!(run::<5>(&mut q, &z, &z, &p).unwrap().is_empty());
+    }
+}
