@@ -1,2 +1,4 @@
 //! tfgrasp-quantize library.
 pub mod checkpoint;
+pub mod dataset;
+pub mod metric;
