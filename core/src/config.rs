@@ -72,14 +72,20 @@ impl core::fmt::Display for ConfigError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
             Self::InputChannels(c) => {
-                write!(f, "{c} input channels: the engine runs 1 (depth), 3 (RGB) or 4 (RGB-D)")
+                write!(
+                    f,
+                    "{c} input channels: the engine runs 1 (depth), 3 (RGB) or 4 (RGB-D)"
+                )
             }
             Self::EmbedDim(d) => write!(
                 f,
                 "embed dim {d}: must be a positive multiple of 8 up to {MAX_EMBED_DIM}"
             ),
             Self::Architecture(field) => {
-                write!(f, "`{field}` differs from the TF-Grasp family the engine runs")
+                write!(
+                    f,
+                    "`{field}` differs from the TF-Grasp family the engine runs"
+                )
             }
         }
     }

@@ -7,7 +7,7 @@
 //! fixed point with a per-plane scale for int8, where the working memory is tight.
 
 /// One element of an output map plane: encodes an f32 with a per-plane scale.
-pub trait MapElem: Copy + Default + 'static {
+pub trait MapElem: bytemuck::Pod + Default + 'static {
     /// Stores `value` (saturating where the type is narrower).
     fn encode(value: f32, scale: f32) -> Self;
     /// The value this element stands for.

@@ -1,4 +1,5 @@
 //! tfgrasp-quantize library.
 pub mod checkpoint;
+pub mod convert;
 pub mod dataset;
 pub mod metric;

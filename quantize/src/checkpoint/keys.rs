@@ -22,7 +22,7 @@ impl Block {
     /// Effective window and shift, as `SwinTransformerBlock.__init__` sets
     /// them: a grid no larger than the window is one unshifted window.
     fn window_shift(&self, cfg: &ModelConfig) -> (usize, usize) {
-        let w = cfg.window_size as usize;
+        let w = (cfg.window_size as usize).max(1);
         if self.side <= w {
             (self.side, 0)
         } else {
@@ -321,7 +321,7 @@ pub fn infer_config(ck: &Checkpoint) -> Result<ModelConfig, ImportError> {
         cfg.num_heads[i] = narrow(heads, "head count")?;
         if i == 0 {
             let s = (rows as f64).sqrt().round() as usize;
-            if s * s != rows || s % 2 == 0 {
+            if s.checked_mul(s) != Some(rows) || s % 2 == 0 {
                 return infer_err(format!(
                     "relative position table of {rows} rows is not (2w-1)^2"
                 ));
@@ -344,8 +344,10 @@ pub fn infer_config(ck: &Checkpoint) -> Result<ModelConfig, ImportError> {
     if let Some(mask) = ck.get("layers.0.blocks.1.attn_mask") {
         if let Some(&nw) = mask.shape.first() {
             let per = (nw as f64).sqrt().round() as usize;
-            if per * per == nw {
-                let side = per * cfg.window_size as usize * cfg.patch_size as usize;
+            if per.checked_mul(per) == Some(nw) {
+                let side = per
+                    .saturating_mul(cfg.window_size as usize)
+                    .saturating_mul(cfg.patch_size as usize);
                 cfg.img_size = narrow(side, "image size")?;
             }
         }

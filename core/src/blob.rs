@@ -1,0 +1,527 @@
+//! The `.tfg` weight blob: a versioned, checksummed container read in place.
+//!
+//! Layout (all integers little-endian):
+//!
+//! | bytes | content |
+//! |---|---|
+//! | `0..4` | magic `b"TFG\0"` |
+//! | `4..6` | format version ([`FORMAT_VERSION`]) |
+//! | `6..8` | reserved, zero |
+//! | `8..12` | `n`, length of the postcard-encoded header |
+//! | `12..12+n` | [`Header`], then `header.tensor_count` [`TensorEntry`] records, postcard |
+//! | padding | zeros up to a multiple of [`DATA_ALIGN`] |
+//! | data | each tensor at a [`DATA_ALIGN`]-aligned offset, in the order the network reads them |
+//! | last 4 | CRC-32 (ISO-HDLC, as zlib's) of every byte before it |
+//!
+//! The reader ([`Blob::parse`]) checks every field and the checksum and hands
+//! out tensor data as slices of the caller's bytes: nothing is copied, so a blob
+//! linked into flash (`&'static [u8]`, aligned with [`Aligned`]) is used where it
+//! lies. The writer ([`write_blob`]) fills a caller-provided buffer, so it needs
+//! no allocator either.
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ConfigError, ModelConfig};
+use crate::network::TensorName;
+use crate::points::POINT_COUNT;
+
+/// First four bytes of every blob.
+pub const MAGIC: [u8; 4] = *b"TFG\0";
+/// The format version this crate reads and writes.
+pub const FORMAT_VERSION: u16 = 1;
+/// Alignment of every tensor's data, relative to the start of the blob.
+pub const DATA_ALIGN: usize = 64;
+/// Alignment the blob's first byte must have in memory (tensor data is then
+/// aligned for every element type; [`Aligned`] gives the full [`DATA_ALIGN`]).
+pub const BASE_ALIGN: usize = 16;
+/// Bytes before the postcard header.
+const PREAMBLE: usize = 12;
+/// Bytes of the trailing checksum.
+const CRC_LEN: usize = 4;
+/// Upper bound on the encoded header and tensor table, to reject absurd lengths early.
+pub const MAX_HEADER_LEN: usize = 64 * 1024;
+
+const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// Numeric precision of a blob and of the engine that runs it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Precision {
+    /// f32 weights and arithmetic: the host reference.
+    F32,
+    /// f16 weights, f32 activations and arithmetic.
+    F16,
+    /// int8 weights (symmetric, per output channel) and activations (per-tensor scales).
+    Int8,
+}
+
+/// Element type of one tensor's data.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum DType {
+    /// IEEE binary32.
+    F32,
+    /// IEEE binary16.
+    F16,
+    /// Signed 8-bit integer.
+    I8,
+}
+
+impl DType {
+    /// Bytes per element.
+    pub const fn size(self) -> usize {
+        match self {
+            Self::F32 => 4,
+            Self::F16 => 2,
+            Self::I8 => 1,
+        }
+    }
+}
+
+/// The fixed part of the header.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    /// The network's architecture.
+    pub config: ModelConfig,
+    /// Precision of the weights and of the engine.
+    pub precision: Precision,
+    /// Per-tensor activation scales, indexed by [`crate::points::Point::index`];
+    /// empty unless `precision` is [`Precision::Int8`].
+    pub activation_scales: heapless::Vec<f32, POINT_COUNT>,
+    /// Number of [`TensorEntry`] records that follow.
+    pub tensor_count: u32,
+}
+
+/// One record of the tensor table.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct TensorEntry {
+    /// Element type.
+    pub dtype: DType,
+    /// Rows and columns (a vector is `[n, 1]`).
+    pub shape: [u32; 2],
+    /// Byte offset of the data from the start of the data section.
+    pub offset: u32,
+    /// Byte length of the data.
+    pub len: u32,
+}
+
+/// Why a blob was rejected.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum BlobError {
+    /// Fewer bytes than the preamble, header or checksum need.
+    Truncated,
+    /// The first four bytes are not [`MAGIC`].
+    BadMagic,
+    /// A format version this build does not read.
+    UnsupportedVersion(u16),
+    /// The trailing CRC-32 does not match the contents.
+    ChecksumMismatch,
+    /// The header or tensor table does not decode.
+    MalformedHeader,
+    /// The configuration is not one the engine runs.
+    Config(ConfigError),
+    /// The number of activation scales does not suit the precision.
+    ActivationScales {
+        /// Scales the precision needs.
+        expected: u16,
+        /// Scales the blob has.
+        found: u16,
+    },
+    /// An activation scale is not finite and positive.
+    BadScale(u16),
+    /// The table ends before this tensor, which the configuration needs.
+    MissingTensor(TensorName),
+    /// A tensor has an element type other than the precision requires.
+    TensorDType {
+        /// The tensor.
+        name: TensorName,
+        /// The type the network needs there.
+        expected: DType,
+        /// The type the blob has.
+        found: DType,
+    },
+    /// A tensor has a shape that contradicts the configuration.
+    TensorShape {
+        /// The tensor.
+        name: TensorName,
+        /// The shape the network needs there.
+        expected: [u32; 2],
+        /// The shape the blob has.
+        found: [u32; 2],
+    },
+    /// A tensor lies outside the data section, overlaps its predecessor,
+    /// is misaligned, or its length does not match its shape.
+    TensorBounds(TensorName),
+    /// The blob's address is not aligned for its element types.
+    MisalignedBlob,
+    /// A weight is NaN or infinite, or a per-channel scale is not positive.
+    NonFiniteWeight(TensorName),
+    /// The blob has tensors after the last one the network reads.
+    TrailingTensors(u32),
+    /// The blob was written on, or is read on, a big-endian target.
+    BigEndian,
+}
+
+impl core::fmt::Display for BlobError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            Self::Truncated => f.write_str("blob is truncated"),
+            Self::BadMagic => f.write_str("not a tfgrasp weight blob (bad magic)"),
+            Self::UnsupportedVersion(v) => write!(
+                f,
+                "blob format version {v} is not supported (this build reads version {FORMAT_VERSION})"
+            ),
+            Self::ChecksumMismatch => f.write_str("blob checksum mismatch: the file is corrupt"),
+            Self::MalformedHeader => f.write_str("blob header does not decode"),
+            Self::Config(e) => write!(f, "blob configuration rejected: {e}"),
+            Self::ActivationScales { expected, found } => write!(
+                f,
+                "blob has {found} activation scales, its precision needs {expected}"
+            ),
+            Self::BadScale(i) => write!(f, "activation scale {i} is not finite and positive"),
+            Self::MissingTensor(name) => write!(f, "blob ends before tensor {name}"),
+            Self::TensorDType { name, expected, found } => {
+                write!(f, "tensor {name} is {found:?}, expected {expected:?}")
+            }
+            Self::TensorShape { name, expected, found } => write!(
+                f,
+                "tensor {name} has shape {found:?}, the configuration needs {expected:?}"
+            ),
+            Self::TensorBounds(name) => write!(
+                f,
+                "tensor {name} lies outside the data section, overlaps, is misaligned or has the wrong length"
+            ),
+            Self::MisalignedBlob => write!(
+                f,
+                "blob bytes must start at a {BASE_ALIGN}-byte aligned address (see `blob::Aligned`)"
+            ),
+            Self::NonFiniteWeight(name) => {
+                write!(f, "tensor {name} holds NaN or infinite values or non-positive scales")
+            }
+            Self::TrailingTensors(n) => write!(f, "blob has {n} tensors the network does not use"),
+            Self::BigEndian => f.write_str("blobs are little-endian; this target is big-endian"),
+        }
+    }
+}
+
+/// A byte array aligned for zero-copy use as a blob, e.g.
+/// `static BLOB: &Aligned<[u8]> = &Aligned(*include_bytes!("model.tfg"));`
+#[repr(C, align(64))]
+pub struct Aligned<T: ?Sized>(pub T);
+
+/// A parsed blob: its header and a cursor over its tensors.
+#[derive(Clone, Debug)]
+pub struct Blob<'a> {
+    bytes: &'a [u8],
+    header: Header,
+    table: &'a [u8],
+    data_start: usize,
+}
+
+impl<'a> Blob<'a> {
+    /// Checks magic, version, checksum, header and configuration of `bytes`.
+    ///
+    /// Tensor entries are checked as they are read ([`Blob::tensors`]).
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, BlobError> {
+        if cfg!(target_endian = "big") {
+            return Err(BlobError::BigEndian);
+        }
+        if bytes.len() < PREAMBLE + CRC_LEN {
+            return Err(BlobError::Truncated);
+        }
+        if bytes[0..4] != MAGIC {
+            return Err(BlobError::BadMagic);
+        }
+        let version = u16::from_le_bytes([bytes[4], bytes[5]]);
+        if version != FORMAT_VERSION {
+            return Err(BlobError::UnsupportedVersion(version));
+        }
+        let header_len = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize;
+        if header_len > MAX_HEADER_LEN {
+            return Err(BlobError::MalformedHeader);
+        }
+        let body_end = bytes.len() - CRC_LEN;
+        let header_end = PREAMBLE + header_len;
+        if header_end > body_end {
+            return Err(BlobError::Truncated);
+        }
+        let stored_crc = u32::from_le_bytes([
+            bytes[body_end],
+            bytes[body_end + 1],
+            bytes[body_end + 2],
+            bytes[body_end + 3],
+        ]);
+        if CRC32.checksum(&bytes[..body_end]) != stored_crc {
+            return Err(BlobError::ChecksumMismatch);
+        }
+        if bytes.as_ptr() as usize % BASE_ALIGN != 0 {
+            return Err(BlobError::MisalignedBlob);
+        }
+        let (header, table) = postcard::take_from_bytes::<Header>(&bytes[PREAMBLE..header_end])
+            .map_err(|_| BlobError::MalformedHeader)?;
+        header.config.validate().map_err(BlobError::Config)?;
+        let expected_scales = match header.precision {
+            Precision::Int8 => POINT_COUNT,
+            Precision::F32 | Precision::F16 => 0,
+        };
+        if header.activation_scales.len() != expected_scales {
+            return Err(BlobError::ActivationScales {
+                expected: expected_scales as u16,
+                found: header.activation_scales.len() as u16,
+            });
+        }
+        if let Some(i) = header
+            .activation_scales
+            .iter()
+            .position(|s| !(s.is_finite() && *s > 0.0))
+        {
+            return Err(BlobError::BadScale(i as u16));
+        }
+        Ok(Self {
+            bytes,
+            header,
+            table,
+            data_start: align_up(header_end),
+        })
+    }
+
+    /// The decoded header.
+    pub fn header(&self) -> &Header {
+        &self.header
+    }
+
+    /// Reads the tensor table in order, checking each entry's bounds.
+    pub fn tensors(&self) -> TensorReader<'a> {
+        TensorReader {
+            bytes: self.bytes,
+            table: self.table,
+            remaining: self.header.tensor_count,
+            index: 0,
+            next_free: self.data_start,
+            data_start: self.data_start,
+            data_end: self.bytes.len() - CRC_LEN,
+        }
+    }
+}
+
+/// Reads [`TensorEntry`] records one at a time (no table is held in memory).
+pub struct TensorReader<'a> {
+    bytes: &'a [u8],
+    table: &'a [u8],
+    remaining: u32,
+    index: u16,
+    next_free: usize,
+    data_start: usize,
+    data_end: usize,
+}
+
+impl<'a> TensorReader<'a> {
+    /// Position of the next entry in the table.
+    pub fn index(&self) -> u16 {
+        self.index
+    }
+
+    /// Entries not yet read.
+    pub fn remaining(&self) -> u32 {
+        self.remaining
+    }
+
+    /// The next entry and its data, with bounds, alignment and length checked;
+    /// `None` when the table is exhausted.
+    pub fn next_tensor(&mut self) -> Option<Result<(TensorEntry, &'a [u8]), EntryError>> {
+        if self.remaining == 0 {
+            return None;
+        }
+        Some(self.read_entry())
+    }
+
+    fn read_entry(&mut self) -> Result<(TensorEntry, &'a [u8]), EntryError> {
+        let (entry, rest) = postcard::take_from_bytes::<TensorEntry>(self.table)
+            .map_err(|_| EntryError::Malformed)?;
+        self.table = rest;
+        let bounds = EntryError::OutOfBounds;
+        let offset = self
+            .data_start
+            .checked_add(entry.offset as usize)
+            .ok_or(bounds)?;
+        let len = entry.len as usize;
+        let elements = (entry.shape[0] as usize)
+            .checked_mul(entry.shape[1] as usize)
+            .ok_or(bounds)?;
+        let end = offset.checked_add(len).ok_or(bounds)?;
+        if offset % DATA_ALIGN != 0
+            || offset < self.next_free
+            || end > self.data_end
+            || elements.checked_mul(entry.dtype.size()) != Some(len)
+        {
+            return Err(bounds);
+        }
+        self.next_free = end;
+        self.remaining -= 1;
+        self.index += 1;
+        Ok((entry, &self.bytes[offset..end]))
+    }
+}
+
+/// Why a table entry was rejected.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EntryError {
+    /// The record does not decode.
+    Malformed,
+    /// The data lies outside the data section, overlaps its predecessor, is
+    /// misaligned, or its length does not match the shape.
+    OutOfBounds,
+}
+
+/// One tensor handed to [`write_blob`].
+#[derive(Clone, Copy, Debug)]
+pub enum TensorData<'t> {
+    /// f32 elements.
+    F32(&'t [f32]),
+    /// f16 elements.
+    F16(&'t [half::f16]),
+    /// i8 elements.
+    I8(&'t [i8]),
+}
+
+impl TensorData<'_> {
+    fn dtype(&self) -> DType {
+        match self {
+            Self::F32(_) => DType::F32,
+            Self::F16(_) => DType::F16,
+            Self::I8(_) => DType::I8,
+        }
+    }
+
+    fn bytes(&self) -> &[u8] {
+        match self {
+            Self::F32(d) => bytemuck::cast_slice(d),
+            Self::F16(d) => bytemuck::cast_slice(d),
+            Self::I8(d) => bytemuck::cast_slice(d),
+        }
+    }
+}
+
+/// Why [`write_blob`] could not write.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum WriteError {
+    /// The output buffer is smaller than [`encoded_len`].
+    BufferTooSmall {
+        /// Bytes needed.
+        needed: usize,
+    },
+    /// A tensor's element count does not match its shape, or the header does not encode.
+    Inconsistent(u16),
+    /// The blob would exceed 4 GiB.
+    TooLarge,
+}
+
+impl core::fmt::Display for WriteError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::BufferTooSmall { needed } => {
+                write!(f, "output buffer too small: {needed} bytes needed")
+            }
+            Self::Inconsistent(i) => {
+                write!(f, "tensor {i}: element count does not match its shape")
+            }
+            Self::TooLarge => f.write_str("blob would exceed 4 GiB"),
+        }
+    }
+}
+
+/// Bytes [`write_blob`] will write for `header` and `tensors`.
+pub fn encoded_len(
+    header: &Header,
+    tensors: &[([u32; 2], TensorData<'_>)],
+) -> Result<usize, WriteError> {
+    let mut table_len = 0;
+    for entry in table(tensors) {
+        table_len += encode(&entry?, &mut [0u8; ENTRY_MAX])?.len();
+    }
+    let head_len = encode(header, &mut [0u8; HEADER_MAX])?.len();
+    let data_start = align_up(PREAMBLE + head_len + table_len);
+    let data_len = match table(tensors).last() {
+        Some(last) => {
+            let last = last?;
+            last.offset as usize + last.len as usize
+        }
+        None => 0,
+    };
+    Ok(data_start + data_len + CRC_LEN)
+}
+
+/// Writes a blob into `out`, returning the number of bytes written.
+///
+/// `header.tensor_count` must equal `tensors.len()`.
+pub fn write_blob(
+    header: &Header,
+    tensors: &[([u32; 2], TensorData<'_>)],
+    out: &mut [u8],
+) -> Result<usize, WriteError> {
+    if header.tensor_count as usize != tensors.len() {
+        return Err(WriteError::Inconsistent(u16::MAX));
+    }
+    let needed = encoded_len(header, tensors)?;
+    if needed > u32::MAX as usize {
+        return Err(WriteError::TooLarge);
+    }
+    let out = out
+        .get_mut(..needed)
+        .ok_or(WriteError::BufferTooSmall { needed })?;
+    out.fill(0);
+    let mut pos = PREAMBLE;
+    pos += encode(header, &mut out[pos..])?.len();
+    for entry in table(tensors) {
+        pos += encode(&entry?, &mut out[pos..])?.len();
+    }
+    out[0..4].copy_from_slice(&MAGIC);
+    out[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out[8..12].copy_from_slice(&((pos - PREAMBLE) as u32).to_le_bytes());
+    let data_start = align_up(pos);
+    for (entry, (_, data)) in table(tensors).zip(tensors) {
+        let start = data_start + entry?.offset as usize;
+        let bytes = data.bytes();
+        out[start..start + bytes.len()].copy_from_slice(bytes);
+    }
+    let body_end = needed - CRC_LEN;
+    let crc = CRC32.checksum(&out[..body_end]);
+    out[body_end..].copy_from_slice(&crc.to_le_bytes());
+    Ok(needed)
+}
+
+const HEADER_MAX: usize = 1024;
+const ENTRY_MAX: usize = 32;
+
+/// The table records of `tensors`, with offsets relative to the data section.
+fn table<'t>(
+    tensors: &'t [([u32; 2], TensorData<'_>)],
+) -> impl Iterator<Item = Result<TensorEntry, WriteError>> + 't {
+    let mut offset = 0usize;
+    tensors.iter().enumerate().map(move |(i, (shape, data))| {
+        let len = data.bytes().len();
+        let elements = (shape[0] as usize).checked_mul(shape[1] as usize);
+        if elements.and_then(|e| e.checked_mul(data.dtype().size())) != Some(len) {
+            return Err(WriteError::Inconsistent(i as u16));
+        }
+        let entry = TensorEntry {
+            dtype: data.dtype(),
+            shape: *shape,
+            offset: u32::try_from(offset).map_err(|_| WriteError::TooLarge)?,
+            len: u32::try_from(len).map_err(|_| WriteError::TooLarge)?,
+        };
+        offset = align_up(offset + len);
+        Ok(entry)
+    })
+}
+
+fn encode<'b, T: Serialize>(value: &T, buf: &'b mut [u8]) -> Result<&'b mut [u8], WriteError> {
+    postcard::to_slice(value, buf).map_err(|_| WriteError::Inconsistent(u16::MAX))
+}
+
+const fn align_up(x: usize) -> usize {
+    x.div_ceil(DATA_ALIGN) * DATA_ALIGN
+}

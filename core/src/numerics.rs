@@ -1,0 +1,207 @@
+//! What each precision stores and how it converts: one trait, three implementations.
+//!
+//! | precision | weights | stored activations | kernel inputs | arithmetic | output planes (q / angle / width) |
+//! |---|---|---|---|---|---|
+//! | [`F32`] | f32 | f32 | f32 | f32 | f32 / f32 / f32 |
+//! | [`F16`] | f16 | f32 | f32 | f32 (weights widened in the kernel) | f32 / f32 / f32 |
+//! | [`Int8`] | i8, per-row scale | i8, per-tensor scale | i8 | i32 accumulation, f32 elsewhere | i16 / i8 / i8 |
+//!
+//! In int8, only matrix products run on integers. LayerNorm, softmax, the
+//! attention products of one window (49x49 per head), residual adds and the
+//! patch expands' LayerNorms dequantise their int8 inputs to f32, compute, and
+//! requantise the result with the scale of the activation point they write
+//! (see [`crate::points`]). Residual adds therefore cost no extra rescale
+//! step: the block reads its int8 input at the input's scale and writes the
+//! sum at the output's scale. The concat linears of the decoder run two int8
+//! products (current tensor and skip, each with its own scale) into one f32
+//! accumulator. A Cortex-M7 has a single-precision FPU, so this is the layout
+//! that keeps the 1.6 G multiply-adds on integers and the few million
+//! nonlinear operations exact enough.
+
+use half::f16;
+
+use crate::blob::Precision;
+use crate::kernels::Kernels;
+use crate::maps::MapElem;
+use crate::network::{Matrix, WeightElem};
+
+/// Element types and conversions of one precision.
+pub trait Numerics: 'static {
+    /// The blob precision this implements.
+    const PRECISION: Precision;
+    /// Stored weight element.
+    type Weight: WeightElem;
+    /// Stored activation element.
+    type Act: bytemuck::Pod + Default;
+    /// Matrix-kernel input element.
+    type KernelIn: bytemuck::Pod + Default;
+    /// Quality plane element.
+    type Quality: MapElem;
+    /// Angle plane element.
+    type Angle: MapElem;
+    /// Width plane element.
+    type Width: MapElem;
+
+    /// Stores `value`; `inv_scale` is the reciprocal of the point's scale.
+    fn store(value: f32, inv_scale: f32) -> Self::Act;
+    /// The value a stored activation stands for.
+    fn load(act: Self::Act, scale: f32) -> f32;
+    /// Converts `value` to a kernel input.
+    fn to_kernel(value: f32, inv_scale: f32) -> Self::KernelIn;
+    /// The value a kernel input stands for.
+    fn from_kernel(k: Self::KernelIn, scale: f32) -> f32;
+    /// A stored activation as kernel input at the same scale.
+    fn act_to_kernel(act: Self::Act) -> Self::KernelIn;
+    /// `out (+)= a (m rows, scale a_scale) x w^T`.
+    fn gemm(
+        kernels: &Kernels,
+        a: &[Self::KernelIn],
+        a_scale: f32,
+        m: usize,
+        w: &Matrix<'_, Self::Weight>,
+        out: &mut [f32],
+        accumulate: bool,
+    );
+}
+
+/// The f32 host reference.
+pub struct F32;
+/// f16 weights, f32 activations and arithmetic.
+pub struct F16;
+/// int8 weights and activations.
+pub struct Int8;
+
+impl Numerics for F32 {
+    const PRECISION: Precision = Precision::F32;
+    type Weight = f32;
+    type Act = f32;
+    type KernelIn = f32;
+    type Quality = f32;
+    type Angle = f32;
+    type Width = f32;
+
+    #[inline(always)]
+    fn store(value: f32, _: f32) -> f32 {
+        value
+    }
+    #[inline(always)]
+    fn load(act: f32, _: f32) -> f32 {
+        act
+    }
+    #[inline(always)]
+    fn to_kernel(value: f32, _: f32) -> f32 {
+        value
+    }
+    #[inline(always)]
+    fn from_kernel(k: f32, _: f32) -> f32 {
+        k
+    }
+    #[inline(always)]
+    fn act_to_kernel(act: f32) -> f32 {
+        act
+    }
+    fn gemm(
+        k: &Kernels,
+        a: &[f32],
+        _: f32,
+        m: usize,
+        w: &Matrix<'_, f32>,
+        out: &mut [f32],
+        acc: bool,
+    ) {
+        (k.f32)(a, m, w, out, acc)
+    }
+}
+
+impl Numerics for F16 {
+    const PRECISION: Precision = Precision::F16;
+    type Weight = f16;
+    type Act = f32;
+    type KernelIn = f32;
+    type Quality = f32;
+    type Angle = f32;
+    type Width = f32;
+
+    #[inline(always)]
+    fn store(value: f32, _: f32) -> f32 {
+        value
+    }
+    #[inline(always)]
+    fn load(act: f32, _: f32) -> f32 {
+        act
+    }
+    #[inline(always)]
+    fn to_kernel(value: f32, _: f32) -> f32 {
+        value
+    }
+    #[inline(always)]
+    fn from_kernel(k: f32, _: f32) -> f32 {
+        k
+    }
+    #[inline(always)]
+    fn act_to_kernel(act: f32) -> f32 {
+        act
+    }
+    fn gemm(
+        k: &Kernels,
+        a: &[f32],
+        _: f32,
+        m: usize,
+        w: &Matrix<'_, f16>,
+        out: &mut [f32],
+        acc: bool,
+    ) {
+        (k.f16)(a, m, w, out, acc)
+    }
+}
+
+/// Symmetric int8 quantisation: `round(value / scale)` clamped to ±127.
+#[inline(always)]
+pub fn quantize_i8(value: f32, inv_scale: f32) -> i8 {
+    let q = value * inv_scale;
+    // Round half away from zero without libm; `as` saturates and maps NaN to 0.
+    let r = if q >= 0.0 { q + 0.5 } else { q - 0.5 };
+    (r as i32).clamp(-127, 127) as i8
+}
+
+impl Numerics for Int8 {
+    const PRECISION: Precision = Precision::Int8;
+    type Weight = i8;
+    type Act = i8;
+    type KernelIn = i8;
+    type Quality = i16;
+    type Angle = i8;
+    type Width = i8;
+
+    #[inline(always)]
+    fn store(value: f32, inv_scale: f32) -> i8 {
+        quantize_i8(value, inv_scale)
+    }
+    #[inline(always)]
+    fn load(act: i8, scale: f32) -> f32 {
+        f32::from(act) * scale
+    }
+    #[inline(always)]
+    fn to_kernel(value: f32, inv_scale: f32) -> i8 {
+        quantize_i8(value, inv_scale)
+    }
+    #[inline(always)]
+    fn from_kernel(k: i8, scale: f32) -> f32 {
+        f32::from(k) * scale
+    }
+    #[inline(always)]
+    fn act_to_kernel(act: i8) -> i8 {
+        act
+    }
+    fn gemm(
+        k: &Kernels,
+        a: &[i8],
+        s: f32,
+        m: usize,
+        w: &Matrix<'_, i8>,
+        out: &mut [f32],
+        acc: bool,
+    ) {
+        (k.i8)(a, s, m, w, out, acc)
+    }
+}
