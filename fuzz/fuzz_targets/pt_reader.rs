@@ -1,0 +1,15 @@
+//! Any bytes through the checkpoint importer (PyTorch zip or safetensors,
+//! sniffed), then configuration inference and validation: errors, never
+//! panics, hangs or unbounded allocation.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use tfgrasp_quantize::checkpoint;
+
+fuzz_target!(|data: &[u8]| {
+    if let Ok(ck) = checkpoint::from_bytes(data) {
+        if let Ok(cfg) = checkpoint::infer_config(&ck) {
+            let _ = checkpoint::validate(&ck, &cfg);
+        }
+    }
+});
