@@ -321,7 +321,7 @@ pub fn infer_config(ck: &Checkpoint) -> Result<ModelConfig, ImportError> {
         cfg.num_heads[i] = narrow(heads, "head count")?;
         if i == 0 {
             let s = (rows as f64).sqrt().round() as usize;
-            if s.checked_mul(s) != Some(rows) || s % 2 == 0 {
+            if s.checked_mul(s) != Some(rows) || s & 1 == 0 {
                 return infer_err(format!(
                     "relative position table of {rows} rows is not (2w-1)^2"
                 ));

@@ -357,7 +357,7 @@ impl<'a> Machine<'a> {
     }
 
     fn set_items(&mut self, d: usize, items: Vec<Value>) -> R<()> {
-        if items.len() % 2 != 0 {
+        if items.len() & 1 != 0 {
             return self.err("SETITEMS with an odd number of items");
         }
         let Some(Obj::Dict(entries)) = self.objs.get_mut(d) else {
