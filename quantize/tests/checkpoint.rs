@@ -597,3 +597,24 @@ fn write_fuzz_seeds() {
     std::fs::write(st.join("seed-small"), &bytes).unwrap();
     std::fs::write(pt.join("seed-safetensors"), &bytes).unwrap();
 }
+
+/// A state dict pickled by CPython itself with protocol 4 (FRAME,
+/// SHORT_BINUNICODE, STACK_GLOBAL, MEMOIZE, NEWTRUE), one value wrapped in
+/// `_rebuild_parameter`, every key under `module.`, in a deflated zip.
+/// Produced with stand-in `torch` modules (`_rebuild_tensor_v2`,
+/// `_rebuild_parameter`, `FloatStorage`) and a persistent_id hook; storage
+/// `0` holds 0..6 as f32. It doubles as a fuzz seed.
+#[test]
+fn cpython_protocol4_deflated_parameters() {
+    let bytes = include_bytes!("../../fuzz/corpus/pt_reader/seed-proto4-deflate");
+    let ck = from_bytes(bytes).unwrap();
+    assert_eq!(
+        ck.tensors.keys().collect::<Vec<_>>(),
+        ["big", "p", "t"],
+        "module. prefix stripped"
+    );
+    assert_eq!(ck.f32("t").unwrap(), [0.0, 3.0, 1.0, 4.0, 2.0, 5.0]);
+    assert_eq!(ck.get("t").unwrap().shape, [3, 2]);
+    assert_eq!(ck.f32("p").unwrap(), [2.0, 3.0, 4.0, 5.0]);
+    assert_eq!(ck.f32("big").unwrap(), [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
+}
