@@ -108,10 +108,18 @@ fn store_row<N: Numerics>(src: &[f32], inv_scale: f32, dst: &mut [N::Act]) {
     }
 }
 
+/// Converts a row to kernel input at a fixed (calibrated) scale.
 fn kernel_row<N: Numerics>(src: &[f32], inv_scale: f32, dst: &mut [N::KernelIn]) {
     for (d, s) in dst.iter_mut().zip(src) {
         *d = N::to_kernel(*s, inv_scale);
     }
+}
+
+/// Converts a row to kernel input at its own scale ([`Numerics::row_scale`]), returned.
+fn kernel_row_scaled<N: Numerics>(src: &[f32], dst: &mut [N::KernelIn]) -> f32 {
+    let scale = N::row_scale(src);
+    kernel_row::<N>(src, 1.0 / scale, dst);
+    scale
 }
 
 fn acts_to_kernel<N: Numerics>(src: &[N::Act], dst: &mut [N::KernelIn]) {
@@ -162,10 +170,8 @@ fn swin_block<N: Numerics, O: Observer>(
 ) -> Point {
     let pt = |site| Point::Block { stage, block, site };
     let s_in = ctx.scales.scale(x_point);
-    let (s_n1, s_att) = (
-        ctx.scales.scale(pt(BlockSite::Norm1)),
-        ctx.scales.scale(pt(BlockSite::Attention)),
-    );
+        let s_att = ctx.scales.scale(pt(BlockSite::Attention));
+    let att_scales = [s_att; WINDOW_TOKENS];
     let inv_res = ctx.scales.inv(pt(BlockSite::Residual));
     let shifted = block % 2 == 1 && side > WINDOW;
     let hd = dim / heads;
@@ -190,11 +196,12 @@ fn swin_block<N: Numerics, O: Observer>(
                 }
             }
             let row = &mut bufs.row[..dim];
+            let mut in_scales = [0.0f32; WINDOW_TOKENS];
             for t in 0..n {
                 load_row::<N>(&x[token[t] * dim..][..dim], s_in, row);
                 layer_norm(row, &blk.norm1, ctx.eps);
                 ctx.obs.observe(pt(BlockSite::Norm1), token[t], row);
-                kernel_row::<N>(row, 1.0 / s_n1, &mut bufs.window_in[t * dim..][..dim]);
+                in_scales[t] = kernel_row_scaled::<N>(row, &mut bufs.window_in[t * dim..][..dim]);
             }
             let inv_att = 1.0 / s_att;
             for h in 0..heads {
@@ -206,7 +213,7 @@ fn swin_block<N: Numerics, O: Observer>(
                     N::gemm(
                         ctx.kernels,
                         &bufs.window_in[..n * dim],
-                        s_n1,
+                        &in_scales,
                         n,
                         &w,
                         &mut buf[..n * hd],
@@ -268,7 +275,7 @@ fn swin_block<N: Numerics, O: Observer>(
                 N::gemm(
                     ctx.kernels,
                     &bufs.window_out[start * dim..(start + m) * dim],
-                    s_att,
+                    &att_scales[..m],
                     m,
                     &blk.proj.weight,
                     out,
@@ -290,26 +297,25 @@ fn swin_block<N: Numerics, O: Observer>(
     }
 
     let s_res = ctx.scales.scale(pt(BlockSite::Residual));
-    let s_n2 = ctx.scales.scale(pt(BlockSite::Norm2));
-    let s_hid = ctx.scales.scale(pt(BlockSite::Hidden));
     let inv_out = ctx.scales.inv(pt(BlockSite::Output));
     let hidden = MLP_RATIO * dim;
     let tokens = side * side;
     let mut start = 0;
     while start < tokens {
-        let m = TILE_ROWS.min(tokens - start);
+                let m = TILE_ROWS.min(tokens - start);
+        let mut row_scales = [0.0f32; TILE_ROWS];
         for r in 0..m {
             let row = &mut bufs.row[..dim];
             load_row::<N>(&x[(start + r) * dim..][..dim], s_res, row);
             layer_norm(row, &blk.norm2, ctx.eps);
             ctx.obs.observe(pt(BlockSite::Norm2), start + r, row);
-            kernel_row::<N>(row, 1.0 / s_n2, &mut bufs.tile_in[r * dim..][..dim]);
+            row_scales[r] = kernel_row_scaled::<N>(row, &mut bufs.tile_in[r * dim..][..dim]);
         }
         let h = &mut bufs.tile_out[..m * hidden];
         N::gemm(
             ctx.kernels,
             &bufs.tile_in[..m * dim],
-            s_n2,
+            &row_scales[..m],
             m,
             &blk.fc1.weight,
             h,
@@ -321,13 +327,13 @@ fn swin_block<N: Numerics, O: Observer>(
                 *v = (*v + b).max(0.0);
             }
             ctx.obs.observe(pt(BlockSite::Hidden), start + r, hr);
-            kernel_row::<N>(hr, 1.0 / s_hid, &mut bufs.tile_in[r * hidden..][..hidden]);
+            row_scales[r] = kernel_row_scaled::<N>(hr, &mut bufs.tile_in[r * hidden..][..hidden]);
         }
         let out = &mut bufs.tile_out[..m * dim];
         N::gemm(
             ctx.kernels,
             &bufs.tile_in[..m * hidden],
-            s_hid,
+            &row_scales[..m],
             m,
             &blk.fc2.weight,
             out,
@@ -360,10 +366,7 @@ fn merge<N: Numerics, O: Observer>(
     dst: &mut [N::Act],
     bufs: &mut LayerBufs<'_, N>,
 ) -> Point {
-    let (s_x, s_norm) = (
-        ctx.scales.scale(x_point),
-        ctx.scales.scale(Point::MergeNorm(s)),
-    );
+        let s_x = ctx.scales.scale(x_point);
     let inv_down = ctx.scales.inv(Point::Downsample(s));
     let out_side = side / 2;
     let tokens = out_side * out_side;
@@ -371,6 +374,7 @@ fn merge<N: Numerics, O: Observer>(
     let mut start = 0;
     while start < tokens {
         let m = TILE_ROWS.min(tokens - start);
+        let mut row_scales = [0.0f32; TILE_ROWS];
         for r in 0..m {
             let o = start + r;
             let (orow, ocol) = (o / out_side, o % out_side);
@@ -382,13 +386,13 @@ fn merge<N: Numerics, O: Observer>(
             }
             layer_norm(row, &mg.norm, ctx.eps);
             ctx.obs.observe(Point::MergeNorm(s), o, row);
-            kernel_row::<N>(row, 1.0 / s_norm, &mut bufs.tile_in[r * k..][..k]);
+            row_scales[r] = kernel_row_scaled::<N>(row, &mut bufs.tile_in[r * k..][..k]);
         }
         let out = &mut bufs.tile_out[..m * n];
         N::gemm(
             ctx.kernels,
             &bufs.tile_in[..m * k],
-            s_norm,
+            &row_scales[..m],
             m,
             &mg.reduction,
             out,
@@ -429,7 +433,7 @@ fn expand<N: Numerics, O: Observer>(
         N::gemm(
             ctx.kernels,
             &bufs.tile_in[..m * dim],
-            s_x,
+            &[s_x; TILE_ROWS][..m],
             m,
             &ex.expand,
             out,
@@ -479,7 +483,7 @@ fn concat<N: Numerics, O: Observer>(
         N::gemm(
             ctx.kernels,
             &bufs.tile_in[..m * dim],
-            s_x,
+            &[s_x; TILE_ROWS][..m],
             m,
             &w_x,
             out,
@@ -489,7 +493,7 @@ fn concat<N: Numerics, O: Observer>(
         N::gemm(
             ctx.kernels,
             &bufs.tile_in[..m * dim],
-            s_skip,
+            &[s_skip; TILE_ROWS][..m],
             m,
             &w_skip,
             out,
@@ -585,7 +589,7 @@ fn patch_embed<N: Numerics, O: Observer>(
         N::gemm(
             ctx.kernels,
             &tile_in[..m * k],
-            s_in,
+            &[s_in; TILE_ROWS][..m],
             m,
             &net.patch_embed.weight,
             out,
@@ -603,7 +607,7 @@ fn patch_embed<N: Numerics, O: Observer>(
     }
 }
 
-/// Encoder, bottleneck and decoder; returns the point that last wrote `x` (`norm_up`).
+/// Encoder, bottleneck and decoder; returns the point that last wrote `x`.
 fn encoder_decoder<N: Numerics, O: Observer>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
@@ -727,21 +731,11 @@ fn encoder_decoder<N: Numerics, O: Observer>(
         }
         ctx.obs.stage_done(Phase::Decoder(i as u8));
     }
-    let c = cfg.embed_dim as usize;
-    norm_tokens::<N, O>(
-        ctx,
-        &net.norm_up,
-        Point::NormUp,
-        x,
-        x_point,
-        GRID * GRID,
-        c,
-        bufs.row,
-    )
+        x_point
 }
 
-/// The final x4 expand, its LayerNorm and the four heads, fused per token,
-/// writing the quality, angle and width planes.
+/// The decoder's `norm_up`, the final x4 expand, its LayerNorm and the four
+/// heads, fused per token, writing the quality, angle and width planes.
 fn heads<N: Numerics, O: Observer>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
@@ -776,13 +770,20 @@ fn heads<N: Numerics, O: Observer>(
     let tokens = GRID * GRID;
     let mut start = 0;
     while start < tokens {
-        let m = TILE_ROWS.min(tokens - start);
-        acts_to_kernel::<N>(&x[start * c..(start + m) * c], &mut tile_in[..m * c]);
+                let m = TILE_ROWS.min(tokens - start);
+        let mut row_scales = [0.0f32; TILE_ROWS];
+        for r in 0..m {
+            let row = &mut row[..c];
+            load_row::<N>(&x[(start + r) * c..][..c], s_x, row);
+            layer_norm(row, &net.norm_up, ctx.eps);
+            ctx.obs.observe(Point::NormUp, start + r, row);
+            row_scales[r] = kernel_row_scaled::<N>(row, &mut tile_in[r * c..][..c]);
+        }
         let out = &mut tile_out[..m * n];
         N::gemm(
             ctx.kernels,
             &tile_in[..m * c],
-            s_x,
+            &row_scales[..m],
             m,
             &net.up.expand,
             out,

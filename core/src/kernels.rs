@@ -21,9 +21,10 @@ use crate::network::Matrix;
 pub type GemmF32 = fn(a: &[f32], m: usize, w: &Matrix<'_, f32>, out: &mut [f32], accumulate: bool);
 /// f32 activations times f16 weights (converted to f32 in the kernel).
 pub type GemmF16 = fn(a: &[f32], m: usize, w: &Matrix<'_, f16>, out: &mut [f32], accumulate: bool);
-/// int8 activations (scale `a_scale`) times int8 weights (per-row scales), i32 accumulation.
+/// int8 activations (row `i` at scale `a_scales[i]`) times int8 weights (per-row
+/// scales), i32 accumulation.
 pub type GemmI8 =
-    fn(a: &[i8], a_scale: f32, m: usize, w: &Matrix<'_, i8>, out: &mut [f32], accumulate: bool);
+    fn(a: &[i8], a_scales: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut [f32], accumulate: bool);
 
 /// A set of matrix kernels.
 #[derive(Clone, Copy)]
@@ -200,7 +201,7 @@ fn dot_i8_block<const R: usize>(a: [&[i8]; R], w: &[i8]) -> [i32; R] {
 #[inline(always)]
 fn gemm_i8_body(
     a: &[i8],
-    a_scale: f32,
+    a_scales: &[f32],
     m: usize,
     w: &Matrix<'_, i8>,
     out: &mut [f32],
@@ -210,18 +211,19 @@ fn gemm_i8_body(
     let rows = |i: usize| &a[i * k..(i + 1) * k];
     for col in 0..n {
         let wr = w.row(col);
-        let scale = a_scale * w.scales[col];
+        let w_scale = w.scales[col];
         let mut i = 0;
         while i + ROW_BLOCK <= m {
             let s = dot_i8_block([rows(i), rows(i + 1), rows(i + 2), rows(i + 3)], wr);
             for r in 0..ROW_BLOCK {
+                let scale = a_scales[i + r] * w_scale;
                 write(&mut out[(i + r) * n + col], s[r] as f32 * scale, accumulate);
             }
             i += ROW_BLOCK;
         }
         while i < m {
             let [s] = dot_i8_block([rows(i)], wr);
-            write(&mut out[i * n + col], s as f32 * scale, accumulate);
+            write(&mut out[i * n + col], s as f32 * a_scales[i] * w_scale, accumulate);
             i += 1;
         }
     }
@@ -235,7 +237,7 @@ fn gemm_f16_portable(a: &[f32], m: usize, w: &Matrix<'_, f16>, out: &mut [f32], 
     gemm_f16_body(a, m, w, out, acc)
 }
 
-fn gemm_i8_portable(a: &[i8], s: f32, m: usize, w: &Matrix<'_, i8>, out: &mut [f32], acc: bool) {
+fn gemm_i8_portable(a: &[i8], s: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut [f32], acc: bool) {
     gemm_i8_body(a, s, m, w, out, acc)
 }
 
@@ -256,7 +258,7 @@ mod x86 {
     #[target_feature(enable = "avx2,fma")]
     unsafe fn gemm_i8_avx2(
         a: &[i8],
-        s: f32,
+        s: &[f32],
         m: usize,
         w: &Matrix<'_, i8>,
         out: &mut [f32],
@@ -278,7 +280,7 @@ mod x86 {
 
     pub(super) fn i8_entry(
         a: &[i8],
-        s: f32,
+        s: &[f32],
         m: usize,
         w: &Matrix<'_, i8>,
         out: &mut [f32],

@@ -6,7 +6,17 @@
 //! | [`F16`] | f16 | f32 | f32 | f32 (weights widened in the kernel) | f32 / f32 / f32 |
 //! | [`Int8`] | i8, per-row scale | i8, per-tensor scale | i8 | i32 accumulation, f32 elsewhere | i16 / i8 / i8 |
 //!
-//! In int8, only matrix products run on integers. LayerNorm, softmax, the
+//! In int8, only matrix products run on integers. Stored tensors (the network
+//! input, residual stream, skips) and the attention output use per-tensor
+//! scales calibrated on sample images. Rows that a LayerNorm or the MLP's
+//! ReLU produce for a matrix product are quantised with a per-row scale taken
+//! from the row itself (its largest magnitude over 127): the row already
+//! exists in f32, so this costs one pass over it, and it removes the error
+//! that one calibrated scale makes on rows of very different ranges (measured
+//! on the trained c48 model: the sin head's cosine to f32 rises from 0.986
+//! with all-static scales). The kernels take one scale per input row.
+//!
+//! Everything else: LayerNorm, softmax, the
 //! attention products of one window (49x49 per head), residual adds and the
 //! patch expands' LayerNorms dequantise their int8 inputs to f32, compute, and
 //! requantise the result with the scale of the activation point they write
@@ -52,11 +62,14 @@ pub trait Numerics: 'static {
     fn from_kernel(k: Self::KernelIn, scale: f32) -> f32;
     /// A stored activation as kernel input at the same scale.
     fn act_to_kernel(act: Self::Act) -> Self::KernelIn;
-    /// `out (+)= a (m rows, scale a_scale) x w^T`.
+    /// The scale at which `row` becomes a kernel-input row (1 for floats; the
+    /// row's largest magnitude over 127 for int8).
+    fn row_scale(row: &[f32]) -> f32;
+    /// `out (+)= a (m rows, row i at scale a_scales[i]) x w^T`.
     fn gemm(
         kernels: &Kernels,
         a: &[Self::KernelIn],
-        a_scale: f32,
+        a_scales: &[f32],
         m: usize,
         w: &Matrix<'_, Self::Weight>,
         out: &mut [f32],
@@ -100,10 +113,14 @@ impl Numerics for F32 {
     fn act_to_kernel(act: f32) -> f32 {
         act
     }
+#[inline(always)]
+    fn row_scale(_: &[f32]) -> f32 {
+        1.0
+    }
     fn gemm(
         k: &Kernels,
         a: &[f32],
-        _: f32,
+        _: &[f32],
         m: usize,
         w: &Matrix<'_, f32>,
         out: &mut [f32],
@@ -142,10 +159,14 @@ impl Numerics for F16 {
     fn act_to_kernel(act: f32) -> f32 {
         act
     }
+#[inline(always)]
+    fn row_scale(_: &[f32]) -> f32 {
+        1.0
+    }
     fn gemm(
         k: &Kernels,
         a: &[f32],
-        _: f32,
+        _: &[f32],
         m: usize,
         w: &Matrix<'_, f16>,
         out: &mut [f32],
@@ -193,10 +214,18 @@ impl Numerics for Int8 {
     fn act_to_kernel(act: i8) -> i8 {
         act
     }
+fn row_scale(row: &[f32]) -> f32 {
+        let max = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        if max > 0.0 {
+            max / 127.0
+        } else {
+            1.0
+        }
+    }
     fn gemm(
         k: &Kernels,
         a: &[i8],
-        s: f32,
+        s: &[f32],
         m: usize,
         w: &Matrix<'_, i8>,
         out: &mut [f32],

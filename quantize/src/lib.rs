@@ -3,3 +3,4 @@ pub mod checkpoint;
 pub mod convert;
 pub mod dataset;
 pub mod metric;
+pub mod calibrate;

@@ -1,0 +1,150 @@
+//! fp16 and int8 engines against the reference fixtures and the f32 engine.
+
+mod common;
+
+use common::*;
+use tfgrasp_core::postprocess::PostParams;
+use tfgrasp_core::{Engine, Grasp, Model, Precision};
+use tfgrasp_quantize::calibrate::{Calibrator, Method};
+use tfgrasp_quantize::convert::AlignedBlob;
+use tfgrasp_quantize::dataset::{list_samples, load_sample, DatasetSpec};
+
+const HEADS: [&str; 4] = ["pos", "cos", "sin", "width"];
+/// fp16: max-abs tolerance on the four heads.
+const F16_HEAD_TOL: f32 = 2e-2;
+/// int8: least cosine similarity of each head map with f32.
+const INT8_MIN_COSINE: f64 = 0.99;
+/// int8: top-1 grasp within this many pixels (Chebyshev) of f32 ...
+const INT8_MAX_PIXELS: f32 = 3.0;
+/// ... and this angle (radians, modulo pi).
+const INT8_MAX_ANGLE: f32 = 0.1;
+
+fn samples(folder: &str) -> Vec<String> {
+    meta(folder)["samples"].as_object().unwrap().keys().cloned().collect()
+}
+
+fn fixtures(folder: &str, sample: &str) -> std::collections::HashMap<String, Fixture> {
+    read_tensors(&reference(folder).join(format!("{sample}_activations.safetensors")))
+}
+
+fn top1(model: &Model<'_>, input: &[f32]) -> Option<Grasp> {
+    let mut arena = vec![0u8; model.plan().arena_bytes()];
+    let mut engine = Engine::new(model, &mut arena).unwrap();
+    engine.set_input(input).unwrap();
+    engine.infer().unwrap();
+    engine.detect::<1>(&PostParams::default()).unwrap().first().copied()
+}
+
+fn cosine(a: &[f32], b: &[f32]) -> f64 {
+    let (mut ab, mut aa, mut bb) = (0.0f64, 0.0f64, 0.0f64);
+    for (x, y) in a.iter().zip(b) {
+        ab += f64::from(*x) * f64::from(*y);
+        aa += f64::from(*x) * f64::from(*x);
+        bb += f64::from(*y) * f64::from(*y);
+    }
+    ab / (aa.sqrt() * bb.sqrt())
+}
+
+fn angle_diff(a: f32, b: f32) -> f32 {
+    let d = (a - b).rem_euclid(std::f32::consts::PI);
+    d.min(std::f32::consts::PI - d)
+}
+
+#[test]
+fn fp16_heads_stay_within_tolerance() {
+    for folder in ["random_c24_rgbd", "trained_c48_d_cornell01", "trained_c24_d_cornell01"] {
+        let f32_blob = blob(folder, Precision::F32, None);
+        let f16_blob = blob(folder, Precision::F16, None);
+        let f32_model = Model::from_bytes(f32_blob.as_bytes()).unwrap();
+        let f16_model = Model::from_bytes(f16_blob.as_bytes()).unwrap();
+        assert!(f16_blob.as_bytes().len() < f32_blob.as_bytes().len() * 6 / 10);
+        for sample in samples(folder) {
+            let fx = fixtures(folder, &sample);
+            let (rec, _) = run_recorded(&f16_model, &fx);
+            for head in HEADS {
+                let err = max_abs(&rec.tensors[head], &fx[head].data);
+                println!("fp16 {folder}/{sample} {head}: max abs err {err:.3e}");
+                assert!(err <= F16_HEAD_TOL, "fp16 {folder}/{sample} {head}: {err:.3e}");
+            }
+            let (a, b) = (top1(&f32_model, &fx["input"].data), top1(&f16_model, &fx["input"].data));
+            let (a, b) = (a.expect("f32 grasp"), b.expect("fp16 grasp"));
+            assert_eq!((a.row, a.col), (b.row, b.col), "fp16 {folder}/{sample}: top-1 pixel");
+        }
+    }
+}
+
+/// Min-max scales from the f32 model run on `inputs`.
+fn minmax_int8(folder: &str, inputs: &[Vec<f32>]) -> AlignedBlob {
+    let f32_blob = blob(folder, Precision::F32, None);
+    let model = Model::from_bytes(f32_blob.as_bytes()).unwrap();
+    let mut cal = Calibrator::default();
+    cal.observe_inputs(&model, inputs.iter().map(Vec::as_slice)).unwrap();
+    blob(folder, Precision::Int8, Some(&cal.scales(Method::MinMax)))
+}
+
+/// Depth inputs of the first Cornell samples that are not fixture samples.
+fn cornell_calibration_inputs(count: usize, exclude: &[String]) -> Vec<Vec<f32>> {
+    let spec: DatasetSpec = format!("cornell:{}", shared_dir().join("data/cornell").display())
+        .parse()
+        .unwrap();
+    list_samples(&spec)
+        .unwrap()
+        .iter()
+        .filter(|s| !exclude.contains(&s.id))
+        .take(count)
+        .map(|s| load_sample(s, 1).unwrap().input)
+        .collect()
+}
+
+fn check_int8(folder: &str, calibration: &[Vec<f32>], check_grasps: bool) {
+    let int8_blob = minmax_int8(folder, calibration);
+    let int8 = Model::from_bytes(int8_blob.as_bytes()).unwrap();
+    let f32_blob = blob(folder, Precision::F32, None);
+    let f32_model = Model::from_bytes(f32_blob.as_bytes()).unwrap();
+    println!(
+        "int8 {folder}: blob {} bytes, working memory {} bytes",
+        int8_blob.as_bytes().len(),
+        int8.plan().working_bytes()
+    );
+    for sample in samples(folder) {
+        let fx = fixtures(folder, &sample);
+        let (rec, _) = run_recorded(&int8, &fx);
+        for head in HEADS {
+            let c = cosine(&rec.tensors[head], &fx[head].data);
+            println!("int8 {folder}/{sample} {head}: cosine {c:.5}");
+            assert!(c >= INT8_MIN_COSINE, "int8 {folder}/{sample} {head}: cosine {c:.5}");
+        }
+        if check_grasps {
+            let a = top1(&f32_model, &fx["input"].data).expect("f32 grasp");
+            let b = top1(&int8, &fx["input"].data).expect("int8 grasp");
+            let px = (a.row - b.row).abs().max((a.col - b.col).abs());
+            let da = angle_diff(a.angle, b.angle);
+            println!("int8 {folder}/{sample}: top-1 off by {px} px, {da:.4} rad");
+            assert!(px <= INT8_MAX_PIXELS && da <= INT8_MAX_ANGLE, "int8 {folder}/{sample}: {px} px, {da} rad");
+        }
+    }
+}
+
+#[test]
+fn int8_trained_c48_tracks_f32() {
+    let inputs = cornell_calibration_inputs(8, &samples("trained_c48_d_cornell01"));
+    check_int8("trained_c48_d_cornell01", &inputs, true);
+}
+
+#[test]
+fn int8_trained_c24_tracks_f32() {
+    let inputs = cornell_calibration_inputs(8, &samples("trained_c24_d_cornell01"));
+    check_int8("trained_c24_d_cornell01", &inputs, true);
+}
+
+#[test]
+fn int8_random_rgbd_tracks_f32() {
+    // Only the fixture's two samples have RGB images here, so they are also the
+    // calibration set.
+    let folder = "random_c24_rgbd";
+    let inputs: Vec<Vec<f32>> = samples(folder)
+        .iter()
+        .map(|s| fixtures(folder, s)["input"].data.clone())
+        .collect();
+    check_int8(folder, &inputs, false);
+}
