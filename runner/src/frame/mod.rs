@@ -392,10 +392,7 @@ fn image_error(err: image::ImageError, width: usize, height: usize) -> FrameErro
     use image::ImageError as E;
     match err {
         E::IoError(e) if e.kind() == io::ErrorKind::UnexpectedEof => FrameError::Truncated {
-            detail: e.to_string(),
-        },
-        E::Decoding(e) if looks_truncated(&e.to_string()) => FrameError::Truncated {
-            detail: e.to_string(),
+            detail: format!("the image data ends early ({e})"),
         },
         E::Unsupported(e) => FrameError::UnsupportedFormat {
             detail: e.to_string(),
@@ -405,12 +402,6 @@ fn image_error(err: image::ImageError, width: usize, height: usize) -> FrameErro
             detail: other.to_string(),
         },
     }
-}
-
-/// Whether a decoder's message reports data ending early.
-fn looks_truncated(message: &str) -> bool {
-    let m = message.to_ascii_lowercase();
-    m.contains("eof") || m.contains("end of") || m.contains("truncated")
 }
 
 #[cfg(test)]

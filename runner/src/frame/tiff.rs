@@ -7,7 +7,7 @@ use std::io::Cursor;
 use ::tiff::decoder::{Decoder, DecodingResult, Limits};
 use ::tiff::{ColorType, TiffError};
 
-use super::{check_dimensions, looks_truncated, DepthImage, FrameError, MAX_PIXELS};
+use super::{check_dimensions, DepthImage, FrameError, MAX_PIXELS};
 
 /// Decodes the first image of a single-channel 32 or 64-bit float TIFF.
 pub(super) fn decode(bytes: &[u8]) -> Result<DepthImage, FrameError> {
@@ -44,17 +44,18 @@ pub(super) fn decode(bytes: &[u8]) -> Result<DepthImage, FrameError> {
 /// Maps a `tiff` crate error to a frame error.
 fn tiff_error(err: TiffError) -> FrameError {
     match err {
-        TiffError::IoError(e) => FrameError::Truncated {
-            detail: e.to_string(),
-        },
+        // Reads past the end of the buffer: a cut file, or an offset or a
+        // compressed stream damaged so that it points or runs past the end.
+        TiffError::IoError(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => {
+            FrameError::Truncated {
+                detail: format!("the TIFF data ends early ({e})"),
+            }
+        }
         TiffError::UnsupportedError(e) => FrameError::UnsupportedFormat {
             detail: format!("TIFF {e}"),
         },
         TiffError::LimitsExceeded => FrameError::Malformed {
             detail: "TIFF metadata exceeds the decoder's limits".into(),
-        },
-        TiffError::FormatError(e) if looks_truncated(&e.to_string()) => FrameError::Truncated {
-            detail: format!("TIFF {e}"),
         },
         other => FrameError::Malformed {
             detail: format!("TIFF {other}"),
