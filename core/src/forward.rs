@@ -5,6 +5,10 @@
 //! remapping and the region mask, never by rolling a tensor), MLPs, merges,
 //! expands and heads a tile of [`TILE_ROWS`] tokens at a time, in place where
 //! the data flow allows.
+//!
+//! Stored token tensors (the residual stream `x` and the skips) are
+//! [`Tokens`]: in int8 each token row carries its own scale, written when the
+//! row is stored, so in-place updates need no global rescaling.
 
 use crate::config::{
     ModelConfig, BLOCKS_PER_STAGE, GRID, HEADS, IMAGE_SIZE, MLP_RATIO, PATCH_SIZE, SHIFT, STAGES,
@@ -17,7 +21,9 @@ use crate::numerics::Numerics;
 use crate::plan::{MemoryPlan, Region, TILE_ROWS};
 use crate::points::{BlockSite, Observer, Phase, Point, Stage};
 
-/// Per-point activation scales (all 1 for the float precisions).
+/// Calibrated per-tensor scales (all 1 for the float precisions): the network
+/// input, the attention outputs and the output planes use them; every other
+/// stored tensor carries per-token scales ([`Tokens`]).
 #[derive(Clone, Copy)]
 pub(crate) struct Scales<'s>(pub &'s [f32]);
 
@@ -25,10 +31,6 @@ impl Scales<'_> {
     #[inline]
     fn scale(&self, p: Point) -> f32 {
         self.0.get(p.index()).copied().unwrap_or(1.0)
-    }
-    #[inline]
-    fn inv(&self, p: Point) -> f32 {
-        1.0 / self.scale(p)
     }
 
     /// Scales of the output planes: quality in i16 units, angle over +-pi/2, width as calibrated.
@@ -75,6 +77,72 @@ pub(crate) fn typed<T: bytemuck::Pod>(bytes: &mut [u8]) -> &mut [T] {
     bytemuck::cast_slice_mut(bytes)
 }
 
+/// A stored token tensor: rows of activations, each with its own scale
+/// (int8; `scales` is empty for the float precisions, whose scale is 1).
+struct Tokens<'b, N: Numerics> {
+    acts: &'b mut [N::Act],
+    scales: &'b mut [f32],
+}
+
+impl<'b, N: Numerics> Tokens<'b, N> {
+    fn new(acts: &'b mut [u8], scales: &'b mut [u8]) -> Self {
+        Self {
+            acts: typed(acts),
+            scales: typed(scales),
+        }
+    }
+
+    #[inline]
+    fn scale(&self, t: usize) -> f32 {
+        self.scales.get(t).copied().unwrap_or(1.0)
+    }
+
+    /// Token `t` of width `dst.len()` as f32.
+    #[inline]
+    fn load(&self, t: usize, dst: &mut [f32]) {
+        let dim = dst.len();
+        let scale = self.scale(t);
+        for (d, a) in dst.iter_mut().zip(&self.acts[t * dim..][..dim]) {
+            *d = N::load(*a, scale);
+        }
+    }
+
+    /// Stores `src` as token `t` (of width `src.len()`) at the row's own scale.
+    #[inline]
+    fn store(&mut self, t: usize, src: &[f32]) {
+        let dim = src.len();
+        let scale = N::row_scale(src);
+        if let Some(slot) = self.scales.get_mut(t) {
+            *slot = scale;
+        }
+        let inv = 1.0 / scale;
+        for (a, v) in self.acts[t * dim..][..dim].iter_mut().zip(src) {
+            *a = N::store(*v, inv);
+        }
+    }
+
+    /// Tokens `start..start + scales.len()` of width `dim` as kernel input, with their scales.
+    fn to_kernel(&self, start: usize, dim: usize, dst: &mut [N::KernelIn], scales: &mut [f32]) {
+        let m = scales.len();
+        for (d, a) in dst[..m * dim]
+            .iter_mut()
+            .zip(&self.acts[start * dim..(start + m) * dim])
+        {
+            *d = N::act_to_kernel(*a);
+        }
+        for (r, s) in scales.iter_mut().enumerate() {
+            *s = self.scale(start + r);
+        }
+    }
+
+    /// Copies the first `tokens` tokens of width `dim` from `src`.
+    fn copy_from(&mut self, src: &Tokens<'_, N>, tokens: usize, dim: usize) {
+        self.acts[..tokens * dim].copy_from_slice(&src.acts[..tokens * dim]);
+        let n = tokens.min(self.scales.len()).min(src.scales.len());
+        self.scales[..n].copy_from_slice(&src.scales[..n]);
+    }
+}
+
 struct LayerBufs<'b, N: Numerics> {
     row: &'b mut [f32],
     window_in: &'b mut [N::KernelIn],
@@ -96,18 +164,6 @@ fn layer_norm(x: &mut [f32], norm: &Norm<'_>, eps: f32) {
     }
 }
 
-fn load_row<N: Numerics>(src: &[N::Act], scale: f32, dst: &mut [f32]) {
-    for (d, s) in dst.iter_mut().zip(src) {
-        *d = N::load(*s, scale);
-    }
-}
-
-fn store_row<N: Numerics>(src: &[f32], inv_scale: f32, dst: &mut [N::Act]) {
-    for (d, s) in dst.iter_mut().zip(src) {
-        *d = N::store(*s, inv_scale);
-    }
-}
-
 /// Converts a row to kernel input at a fixed (calibrated) scale.
 fn kernel_row<N: Numerics>(src: &[f32], inv_scale: f32, dst: &mut [N::KernelIn]) {
     for (d, s) in dst.iter_mut().zip(src) {
@@ -120,12 +176,6 @@ fn kernel_row_scaled<N: Numerics>(src: &[f32], dst: &mut [N::KernelIn]) -> f32 {
     let scale = N::row_scale(src);
     kernel_row::<N>(src, 1.0 / scale, dst);
     scale
-}
-
-fn acts_to_kernel<N: Numerics>(src: &[N::Act], dst: &mut [N::KernelIn]) {
-    for (d, s) in dst.iter_mut().zip(src) {
-        *d = N::act_to_kernel(*s);
-    }
 }
 
 fn add_bias(rows: &mut [f32], bias: &[f32]) {
@@ -155,111 +205,148 @@ fn band(p: usize, side: usize) -> u8 {
 /// Logit added to a masked pair, as the reference's `attn_mask`.
 const MASKED: f32 = -100.0;
 
-#[allow(clippy::too_many_arguments)]
-fn swin_block<N: Numerics, O: Observer>(
-    ctx: &mut Ctx<'_, O>,
-    blk: &Block<'_, N::Weight>,
-    stage: Stage,
-    block: u8,
-    x: &mut [N::Act],
-    x_point: Point,
+/// Geometry of one Swin block's input.
+#[derive(Clone, Copy)]
+struct Layout {
     side: usize,
     dim: usize,
     heads: usize,
-    bufs: &mut LayerBufs<'_, N>,
-) -> Point {
-    let pt = |site| Point::Block { stage, block, site };
-    let s_in = ctx.scales.scale(x_point);
-        let s_att = ctx.scales.scale(pt(BlockSite::Attention));
-    let att_scales = [s_att; WINDOW_TOKENS];
-    let inv_res = ctx.scales.inv(pt(BlockSite::Residual));
-    let shifted = block % 2 == 1 && side > WINDOW;
-    let hd = dim / heads;
-    let q_scale = 1.0 / libm::sqrtf(hd as f32);
-    let windows = side / WINDOW;
-    let n = WINDOW_TOKENS;
+}
 
+/// The tokens of window `(wr, wc)` in the original grid, and their shift regions.
+fn window_tokens(
+    wr: usize,
+    wc: usize,
+    side: usize,
+    shifted: bool,
+) -> ([usize; WINDOW_TOKENS], [u8; WINDOW_TOKENS]) {
+    let mut token = [0usize; WINDOW_TOKENS];
+    let mut region = [0u8; WINDOW_TOKENS];
+    for i in 0..WINDOW {
+        for j in 0..WINDOW {
+            let (r, c) = (wr * WINDOW + i, wc * WINDOW + j);
+            let t = i * WINDOW + j;
+            if shifted {
+                // Rolled coordinate (r, c) holds original token (r + 3, c + 3) mod side.
+                token[t] = ((r + SHIFT) % side) * side + (c + SHIFT) % side;
+                region[t] = band(r, side) * 3 + band(c, side);
+            } else {
+                token[t] = r * side + c;
+            }
+        }
+    }
+    (token, region)
+}
+
+/// One head's attention over a window: `softmax(q k^T + bias + mask) v` into
+/// the head's columns of `window_out`.
+#[allow(clippy::too_many_arguments)]
+fn window_head<N: Numerics>(
+    blk: &Block<'_, N::Weight>,
+    h: usize,
+    heads: usize,
+    hd: usize,
+    region: &[u8; WINDOW_TOKENS],
+    qkv: &mut [f32],
+    scores: &mut [f32],
+    out_row: &mut [f32],
+    window_out: &mut [N::KernelIn],
+    dim: usize,
+    inv_att: f32,
+) {
+    let n = WINDOW_TOKENS;
+    let (q, rest) = qkv.split_at_mut(n * hd);
+    let (k, v) = rest.split_at_mut(n * hd);
+    let q_scale = 1.0 / libm::sqrtf(hd as f32);
+    for t1 in 0..n {
+        let (i1, j1) = (t1 / WINDOW, t1 % WINDOW);
+        let qrow = &q[t1 * hd..][..hd];
+        let logits = &mut scores[t1 * n..][..n];
+        let mut max = f32::NEG_INFINITY;
+        for t2 in 0..n {
+            let (i2, j2) = (t2 / WINDOW, t2 % WINDOW);
+            let rel = (i1 + WINDOW - 1 - i2) * (2 * WINDOW - 1) + (j1 + WINDOW - 1 - j2);
+            let mut logit =
+                dot(qrow, &k[t2 * hd..][..hd]) * q_scale + blk.relative_bias[rel * heads + h];
+            if region[t1] != region[t2] {
+                logit += MASKED;
+            }
+            logits[t2] = logit;
+            max = max.max(logit);
+        }
+        let mut sum = 0.0;
+        for l in logits.iter_mut() {
+            *l = libm::expf(*l - max);
+            sum += *l;
+        }
+        let out = &mut out_row[..hd];
+        out.fill(0.0);
+        let inv_sum = 1.0 / sum;
+        for (t2, p) in logits.iter().enumerate() {
+            let p = p * inv_sum;
+            for (o, vv) in out.iter_mut().zip(&v[t2 * hd..][..hd]) {
+                *o += p * vv;
+            }
+        }
+        kernel_row::<N>(out, inv_att, &mut window_out[t1 * dim + h * hd..][..hd]);
+    }
+}
+
+/// The attention half of a Swin block, one window at a time, in place on `x`.
+fn attention<N: Numerics, O: Observer>(
+    ctx: &mut Ctx<'_, O>,
+    blk: &Block<'_, N::Weight>,
+    pt: impl Fn(BlockSite) -> Point,
+    shifted: bool,
+    x: &mut Tokens<'_, N>,
+    Layout { side, dim, heads }: Layout,
+    bufs: &mut LayerBufs<'_, N>,
+) {
+    let n = WINDOW_TOKENS;
+    let hd = dim / heads;
+    let s_att = ctx.scales.scale(pt(BlockSite::Attention));
+    let att_scales = [s_att; WINDOW_TOKENS];
+    let windows = side / WINDOW;
     for wr in 0..windows {
         for wc in 0..windows {
-            let mut token = [0usize; WINDOW_TOKENS];
-            let mut region = [0u8; WINDOW_TOKENS];
-            for i in 0..WINDOW {
-                for j in 0..WINDOW {
-                    let (r, c) = (wr * WINDOW + i, wc * WINDOW + j);
-                    let t = i * WINDOW + j;
-                    if shifted {
-                        token[t] = ((r + SHIFT) % side) * side + (c + SHIFT) % side;
-                        region[t] = band(r, side) * 3 + band(c, side);
-                    } else {
-                        token[t] = r * side + c;
-                    }
-                }
-            }
-            let row = &mut bufs.row[..dim];
+            let (token, region) = window_tokens(wr, wc, side, shifted);
             let mut in_scales = [0.0f32; WINDOW_TOKENS];
             for t in 0..n {
-                load_row::<N>(&x[token[t] * dim..][..dim], s_in, row);
+                let row = &mut bufs.row[..dim];
+                x.load(token[t], row);
                 layer_norm(row, &blk.norm1, ctx.eps);
                 ctx.obs.observe(pt(BlockSite::Norm1), token[t], row);
                 in_scales[t] = kernel_row_scaled::<N>(row, &mut bufs.window_in[t * dim..][..dim]);
             }
-            let inv_att = 1.0 / s_att;
             for h in 0..heads {
-                let (q, rest) = bufs.qkv.split_at_mut(n * hd);
-                let (k, v) = rest.split_at_mut(n * hd);
-                for (part, buf) in [(0, &mut *q), (1, &mut *k), (2, &mut *v)] {
+                for part in 0..3 {
                     let lo = part * dim + h * hd;
                     let w = blk.qkv.weight.row_block(lo, lo + hd);
+                    let out = &mut bufs.qkv[part * n * hd..][..n * hd];
                     N::gemm(
                         ctx.kernels,
                         &bufs.window_in[..n * dim],
                         &in_scales,
                         n,
                         &w,
-                        &mut buf[..n * hd],
+                        out,
                         false,
                     );
-                    add_bias(&mut buf[..n * hd], &blk.qkv.bias[lo..lo + hd]);
+                    add_bias(out, &blk.qkv.bias[lo..lo + hd]);
                 }
-                for qv in q[..n * hd].iter_mut() {
-                    *qv *= q_scale;
-                }
-                for t1 in 0..n {
-                    let (i1, j1) = (t1 / WINDOW, t1 % WINDOW);
-                    let qrow = &q[t1 * hd..][..hd];
-                    let logits = &mut bufs.scores[t1 * n..][..n];
-                    let mut max = f32::NEG_INFINITY;
-                    for t2 in 0..n {
-                        let (i2, j2) = (t2 / WINDOW, t2 % WINDOW);
-                        let rel =
-                            (i1 + WINDOW - 1 - i2) * (2 * WINDOW - 1) + (j1 + WINDOW - 1 - j2);
-                        let mut logit =
-                            dot(qrow, &k[t2 * hd..][..hd]) + blk.relative_bias[rel * heads + h];
-                        if region[t1] != region[t2] {
-                            logit += MASKED;
-                        }
-                        logits[t2] = logit;
-                        max = max.max(logit);
-                    }
-                    let mut sum = 0.0;
-                    for l in logits.iter_mut() {
-                        *l = libm::expf(*l - max);
-                        sum += *l;
-                    }
-                    let out = &mut bufs.row[..hd];
-                    out.fill(0.0);
-                    for (t2, p) in logits.iter().enumerate() {
-                        let p = p / sum;
-                        for (o, vv) in out.iter_mut().zip(&v[t2 * hd..][..hd]) {
-                            *o += p * vv;
-                        }
-                    }
-                    kernel_row::<N>(
-                        out,
-                        inv_att,
-                        &mut bufs.window_out[t1 * dim + h * hd..][..hd],
-                    );
-                }
+                window_head::<N>(
+                    blk,
+                    h,
+                    heads,
+                    hd,
+                    &region,
+                    bufs.qkv,
+                    bufs.scores,
+                    bufs.row,
+                    bufs.window_out,
+                    dim,
+                    1.0 / s_att,
+                );
             }
             for t in 0..n {
                 let row = &mut bufs.row[..dim];
@@ -272,9 +359,10 @@ fn swin_block<N: Numerics, O: Observer>(
             while start < n {
                 let m = TILE_ROWS.min(n - start);
                 let out = &mut bufs.tile_out[..m * dim];
+                let a = &bufs.window_out[start * dim..(start + m) * dim];
                 N::gemm(
                     ctx.kernels,
-                    &bufs.window_out[start * dim..(start + m) * dim],
+                    a,
                     &att_scales[..m],
                     m,
                     &blk.proj.weight,
@@ -283,30 +371,42 @@ fn swin_block<N: Numerics, O: Observer>(
                 );
                 for r in 0..m {
                     let t = token[start + r];
-                    let xt = &mut x[t * dim..][..dim];
                     let row = &mut bufs.row[..dim];
-                    for c in 0..dim {
-                        row[c] = out[r * dim + c] + blk.proj.bias[c] + N::load(xt[c], s_in);
+                    x.load(t, row);
+                    for ((v, o), b) in row
+                        .iter_mut()
+                        .zip(&out[r * dim..][..dim])
+                        .zip(blk.proj.bias)
+                    {
+                        *v += o + b;
                     }
                     ctx.obs.observe(pt(BlockSite::Residual), t, row);
-                    store_row::<N>(row, inv_res, xt);
+                    x.store(t, row);
                 }
                 start += m;
             }
         }
     }
+}
 
-    let s_res = ctx.scales.scale(pt(BlockSite::Residual));
-    let inv_out = ctx.scales.inv(pt(BlockSite::Output));
+/// The MLP half of a Swin block, a tile of tokens at a time, in place on `x`.
+fn mlp<N: Numerics, O: Observer>(
+    ctx: &mut Ctx<'_, O>,
+    blk: &Block<'_, N::Weight>,
+    pt: impl Fn(BlockSite) -> Point,
+    x: &mut Tokens<'_, N>,
+    tokens: usize,
+    dim: usize,
+    bufs: &mut LayerBufs<'_, N>,
+) {
     let hidden = MLP_RATIO * dim;
-    let tokens = side * side;
     let mut start = 0;
     while start < tokens {
-                let m = TILE_ROWS.min(tokens - start);
+        let m = TILE_ROWS.min(tokens - start);
         let mut row_scales = [0.0f32; TILE_ROWS];
         for r in 0..m {
             let row = &mut bufs.row[..dim];
-            load_row::<N>(&x[(start + r) * dim..][..dim], s_res, row);
+            x.load(start + r, row);
             layer_norm(row, &blk.norm2, ctx.eps);
             ctx.obs.observe(pt(BlockSite::Norm2), start + r, row);
             row_scales[r] = kernel_row_scaled::<N>(row, &mut bufs.tile_in[r * dim..][..dim]);
@@ -340,17 +440,32 @@ fn swin_block<N: Numerics, O: Observer>(
             false,
         );
         for r in 0..m {
-            let xt = &mut x[(start + r) * dim..][..dim];
             let row = &mut bufs.row[..dim];
-            for c in 0..dim {
-                row[c] = out[r * dim + c] + blk.fc2.bias[c] + N::load(xt[c], s_res);
+            x.load(start + r, row);
+            for ((v, o), b) in row.iter_mut().zip(&out[r * dim..][..dim]).zip(blk.fc2.bias) {
+                *v += o + b;
             }
             ctx.obs.observe(pt(BlockSite::Output), start + r, row);
-            store_row::<N>(row, inv_out, xt);
+            x.store(start + r, row);
         }
         start += m;
     }
-    pt(BlockSite::Output)
+}
+
+/// One Swin block in place on `x`: shifted (odd blocks) when the grid has more than one window.
+fn swin_block<N: Numerics, O: Observer>(
+    ctx: &mut Ctx<'_, O>,
+    blk: &Block<'_, N::Weight>,
+    stage: Stage,
+    block: u8,
+    x: &mut Tokens<'_, N>,
+    layout: Layout,
+    bufs: &mut LayerBufs<'_, N>,
+) {
+    let pt = |site| Point::Block { stage, block, site };
+    let shifted = block % 2 == 1 && layout.side > WINDOW;
+    attention(ctx, blk, pt, shifted, x, layout, bufs);
+    mlp(ctx, blk, pt, x, layout.side * layout.side, layout.dim, bufs);
 }
 
 /// Patch merging of encoder stage `s`: `x` (side, dim) into `dst` (side/2, 2 dim).
@@ -359,15 +474,12 @@ fn merge<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
     mg: &Merge<'_, N::Weight>,
     s: u8,
-    x: &[N::Act],
-    x_point: Point,
+    x: &Tokens<'_, N>,
     side: usize,
     dim: usize,
-    dst: &mut [N::Act],
+    dst: &mut Tokens<'_, N>,
     bufs: &mut LayerBufs<'_, N>,
-) -> Point {
-        let s_x = ctx.scales.scale(x_point);
-    let inv_down = ctx.scales.inv(Point::Downsample(s));
+) {
     let out_side = side / 2;
     let tokens = out_side * out_side;
     let (k, n) = (4 * dim, 2 * dim);
@@ -381,8 +493,10 @@ fn merge<N: Numerics, O: Observer>(
             let row = &mut bufs.row[..k];
             // x0 = (0,0), x1 = (1,0), x2 = (0,1), x3 = (1,1) in (row, col) order.
             for (q, (dr, dc)) in [(0, 0), (1, 0), (0, 1), (1, 1)].into_iter().enumerate() {
-                let src = (2 * orow + dr) * side + 2 * ocol + dc;
-                load_row::<N>(&x[src * dim..][..dim], s_x, &mut row[q * dim..][..dim]);
+                x.load(
+                    (2 * orow + dr) * side + 2 * ocol + dc,
+                    &mut row[q * dim..][..dim],
+                );
             }
             layer_norm(row, &mg.norm, ctx.eps);
             ctx.obs.observe(Point::MergeNorm(s), o, row);
@@ -399,41 +513,40 @@ fn merge<N: Numerics, O: Observer>(
             false,
         );
         for r in 0..m {
-            let o = start + r;
-            ctx.obs.observe(Point::Downsample(s), o, &out[r * n..][..n]);
-            store_row::<N>(&out[r * n..][..n], inv_down, &mut dst[o * n..][..n]);
+            let row = &out[r * n..][..n];
+            ctx.obs.observe(Point::Downsample(s), start + r, row);
+            dst.store(start + r, row);
         }
         start += m;
     }
-    Point::Downsample(s)
 }
 
 /// Patch expand of decoder step `i`, in place: `tokens` of `dim` become `4 tokens` of `dim/2`.
+#[allow(clippy::too_many_arguments)]
 fn expand<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
     ex: &Expand<'_, N::Weight>,
     i: u8,
-    x: &mut [N::Act],
-    x_point: Point,
+    x: &mut Tokens<'_, N>,
     tokens: usize,
     dim: usize,
     bufs: &mut LayerBufs<'_, N>,
-) -> Point {
-    let s_x = ctx.scales.scale(x_point);
-    let inv_out = ctx.scales.inv(Point::Expand(i));
+) {
     let (n, half) = (2 * dim, dim / 2);
     // Backwards: the outputs of tokens [start, end) land at or after element
-    // 2 * start * dim, beyond the inputs [0, start * dim) still to be read.
+    // 2 * start * dim (and scale 4 * start), beyond the inputs [0, start)
+    // still to be read. A tile is read completely before any of it is written.
     let mut end = tokens;
     while end > 0 {
         let start = end.saturating_sub(TILE_ROWS);
         let m = end - start;
-        acts_to_kernel::<N>(&x[start * dim..end * dim], &mut bufs.tile_in[..m * dim]);
+        let mut scales = [0.0f32; TILE_ROWS];
+        x.to_kernel(start, dim, &mut bufs.tile_in[..m * dim], &mut scales[..m]);
         let out = &mut bufs.tile_out[..m * n];
         N::gemm(
             ctx.kernels,
             &bufs.tile_in[..m * dim],
-            &[s_x; TILE_ROWS][..m],
+            &scales[..m],
             m,
             &ex.expand,
             out,
@@ -446,30 +559,26 @@ fn expand<N: Numerics, O: Observer>(
                 row.copy_from_slice(&out[r * n + q * half..][..half]);
                 layer_norm(row, &ex.norm, ctx.eps);
                 ctx.obs.observe(Point::Expand(i), o, row);
-                store_row::<N>(row, inv_out, &mut x[o * half..][..half]);
+                x.store(o, row);
             }
         }
         end = start;
     }
-    Point::Expand(i)
 }
 
-/// Skip-concat linear of decoder step `i`, in place on `x`.
+/// Skip-concat linear of decoder step `i`, in place on `x`: `[x, skip] W^T + b`
+/// as two products (each operand at its own scales) into one accumulator.
 #[allow(clippy::too_many_arguments)]
 fn concat<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
     lin: &Linear<'_, N::Weight>,
     i: u8,
-    x: &mut [N::Act],
-    x_point: Point,
-    skip: &[N::Act],
-    skip_point: Point,
+    x: &mut Tokens<'_, N>,
+    skip: &Tokens<'_, N>,
     tokens: usize,
     dim: usize,
     bufs: &mut LayerBufs<'_, N>,
-) -> Point {
-    let (s_x, s_skip) = (ctx.scales.scale(x_point), ctx.scales.scale(skip_point));
-    let inv_out = ctx.scales.inv(Point::ConcatLinear(i));
+) {
     let (w_x, w_skip): (Matrix<'_, _>, Matrix<'_, _>) = (
         lin.weight.column_block(0, dim),
         lin.weight.column_block(dim, 2 * dim),
@@ -477,23 +586,23 @@ fn concat<N: Numerics, O: Observer>(
     let mut start = 0;
     while start < tokens {
         let m = TILE_ROWS.min(tokens - start);
-        let rows = start * dim..(start + m) * dim;
+        let mut scales = [0.0f32; TILE_ROWS];
         let out = &mut bufs.tile_out[..m * dim];
-        acts_to_kernel::<N>(&x[rows.clone()], &mut bufs.tile_in[..m * dim]);
+        x.to_kernel(start, dim, &mut bufs.tile_in[..m * dim], &mut scales[..m]);
         N::gemm(
             ctx.kernels,
             &bufs.tile_in[..m * dim],
-            &[s_x; TILE_ROWS][..m],
+            &scales[..m],
             m,
             &w_x,
             out,
             false,
         );
-        acts_to_kernel::<N>(&skip[rows.clone()], &mut bufs.tile_in[..m * dim]);
+        skip.to_kernel(start, dim, &mut bufs.tile_in[..m * dim], &mut scales[..m]);
         N::gemm(
             ctx.kernels,
             &bufs.tile_in[..m * dim],
-            &[s_skip; TILE_ROWS][..m],
+            &scales[..m],
             m,
             &w_skip,
             out,
@@ -501,37 +610,29 @@ fn concat<N: Numerics, O: Observer>(
         );
         add_bias(out, lin.bias);
         for r in 0..m {
-            ctx.obs
-                .observe(Point::ConcatLinear(i), start + r, &out[r * dim..][..dim]);
+            let row = &out[r * dim..][..dim];
+            ctx.obs.observe(Point::ConcatLinear(i), start + r, row);
+            x.store(start + r, row);
         }
-        store_row::<N>(out, inv_out, &mut x[rows]);
         start += m;
     }
-    Point::ConcatLinear(i)
 }
 
-/// A LayerNorm over every token of `x`, in place, writing at `point`'s scale.
-#[allow(clippy::too_many_arguments)]
+/// A LayerNorm over every token of `x`, in place.
 fn norm_tokens<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
     norm: &Norm<'_>,
     point: Point,
-    x: &mut [N::Act],
-    x_point: Point,
+    x: &mut Tokens<'_, N>,
     tokens: usize,
-    dim: usize,
     row: &mut [f32],
-) -> Point {
-    let (s_x, inv_out) = (ctx.scales.scale(x_point), ctx.scales.inv(point));
-    let row = &mut row[..dim];
+) {
     for t in 0..tokens {
-        let xt = &mut x[t * dim..][..dim];
-        load_row::<N>(xt, s_x, row);
+        x.load(t, row);
         layer_norm(row, norm, ctx.eps);
         ctx.obs.observe(point, t, row);
-        store_row::<N>(row, inv_out, xt);
+        x.store(t, row);
     }
-    point
 }
 
 /// Runs the network from the stored input to the output planes.
@@ -544,8 +645,8 @@ pub(crate) fn run<N: Numerics, O: Observer>(
 ) {
     patch_embed::<N, O>(net, cfg, plan, arena, ctx);
     ctx.obs.stage_done(Phase::PatchEmbed);
-    let x_point = encoder_decoder::<N, O>(net, cfg, plan, arena, ctx);
-    heads::<N, O>(net, cfg, plan, arena, x_point, ctx);
+    encoder_decoder::<N, O>(net, cfg, plan, arena, ctx);
+    heads::<N, O>(net, cfg, plan, arena, ctx);
     ctx.obs.stage_done(Phase::Heads);
 }
 
@@ -558,17 +659,24 @@ fn patch_embed<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
 ) {
     let l = &plan.layer;
-    let [input, s0, row, tile_in, tile_out] = carve(
+    let [input, s0, s0_scales, row, tile_in, tile_out] = carve(
         arena,
-        [plan.input, plan.skips[0], l.row, l.tile_in, l.tile_out],
+        [
+            plan.input,
+            plan.skips[0],
+            plan.skip_scales[0],
+            l.row,
+            l.tile_in,
+            l.tile_out,
+        ],
     );
-    let (input, s0): (&[N::Act], &mut [N::Act]) = (typed(input), typed(s0));
+    let input: &[N::Act] = typed(input);
+    let mut s0 = Tokens::<N>::new(s0, s0_scales);
     let (row, tile_in, tile_out): (&mut [f32], &mut [N::KernelIn], &mut [f32]) =
         (typed(row), typed(tile_in), typed(tile_out));
     let c = cfg.embed_dim as usize;
     let k = cfg.input_channels() * PATCH_SIZE * PATCH_SIZE;
-    let s_in = ctx.scales.scale(Point::Input);
-    let inv_out = ctx.scales.inv(Point::PatchEmbed);
+    let in_scales = [ctx.scales.scale(Point::Input); TILE_ROWS];
     let plane = IMAGE_SIZE * IMAGE_SIZE;
     let tokens = GRID * GRID;
     let mut start = 0;
@@ -581,7 +689,12 @@ fn patch_embed<N: Numerics, O: Observer>(
                 for i in 0..PATCH_SIZE {
                     let src = ch * plane + (PATCH_SIZE * tr + i) * IMAGE_SIZE + PATCH_SIZE * tc;
                     let d = (ch * PATCH_SIZE + i) * PATCH_SIZE;
-                    acts_to_kernel::<N>(&input[src..src + PATCH_SIZE], &mut dst[d..d + PATCH_SIZE]);
+                    for (o, a) in dst[d..d + PATCH_SIZE]
+                        .iter_mut()
+                        .zip(&input[src..src + PATCH_SIZE])
+                    {
+                        *o = N::act_to_kernel(*a);
+                    }
                 }
             }
         }
@@ -589,7 +702,7 @@ fn patch_embed<N: Numerics, O: Observer>(
         N::gemm(
             ctx.kernels,
             &tile_in[..m * k],
-            &[s_in; TILE_ROWS][..m],
+            &in_scales[..m],
             m,
             &net.patch_embed.weight,
             out,
@@ -601,40 +714,51 @@ fn patch_embed<N: Numerics, O: Observer>(
             row.copy_from_slice(&out[r * c..][..c]);
             layer_norm(row, &net.patch_norm, ctx.eps);
             ctx.obs.observe(Point::PatchEmbed, start + r, row);
-            store_row::<N>(row, inv_out, &mut s0[(start + r) * c..][..c]);
+            s0.store(start + r, row);
         }
         start += m;
     }
 }
 
-/// Encoder, bottleneck and decoder; returns the point that last wrote `x`.
+/// Encoder, bottleneck and decoder, leaving the last decoder block's output in `x`.
 fn encoder_decoder<N: Numerics, O: Observer>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
     plan: &MemoryPlan,
     arena: &mut [u8],
     ctx: &mut Ctx<'_, O>,
-) -> Point {
+) {
     let l = &plan.layer;
-    let [x, s0, s1, s2, s3, row, window_in, window_out, qkv, scores, tile_in, tile_out] = carve(
-        arena,
-        [
-            plan.x,
-            plan.skips[0],
-            plan.skips[1],
-            plan.skips[2],
-            plan.skips[3],
-            l.row,
-            l.window_in,
-            l.window_out,
-            l.qkv,
-            l.scores,
-            l.tile_in,
-            l.tile_out,
-        ],
-    );
-    let x: &mut [N::Act] = typed(x);
-    let skips: [&mut [N::Act]; STAGES] = [typed(s0), typed(s1), typed(s2), typed(s3)];
+    let [x, xs, s0, s1, s2, s3, ss0, ss1, ss2, ss3, row, window_in, window_out, qkv, scores, tile_in, tile_out] =
+        carve(
+            arena,
+            [
+                plan.x,
+                plan.x_scales,
+                plan.skips[0],
+                plan.skips[1],
+                plan.skips[2],
+                plan.skips[3],
+                plan.skip_scales[0],
+                plan.skip_scales[1],
+                plan.skip_scales[2],
+                plan.skip_scales[3],
+                l.row,
+                l.window_in,
+                l.window_out,
+                l.qkv,
+                l.scores,
+                l.tile_in,
+                l.tile_out,
+            ],
+        );
+    let mut x = Tokens::<N>::new(x, xs);
+    let mut skips: [Tokens<'_, N>; STAGES] = [
+        Tokens::new(s0, ss0),
+        Tokens::new(s1, ss1),
+        Tokens::new(s2, ss2),
+        Tokens::new(s3, ss3),
+    ];
     let mut bufs = LayerBufs::<N> {
         row: typed(row),
         window_in: typed(window_in),
@@ -646,46 +770,48 @@ fn encoder_decoder<N: Numerics, O: Observer>(
     };
 
     // Encoder: skip[s] is the input of stage s.
-    let mut skip_points = [Point::PatchEmbed; STAGES];
-    let mut x_point = Point::PatchEmbed;
     for s in 0..STAGES {
         let side = ModelConfig::stage_side(s);
-        let (dim, tokens) = (cfg.stage_dim(s), side * side);
-        x[..tokens * dim].copy_from_slice(&skips[s][..tokens * dim]);
-        x_point = skip_points[s];
+        let layout = Layout {
+            side,
+            dim: cfg.stage_dim(s),
+            heads: HEADS[s],
+        };
+        x.copy_from(&skips[s], side * side, layout.dim);
         for b in 0..BLOCKS_PER_STAGE {
-            let blk = &net.encoder[s][b];
             let stage = Stage::Encoder(s as u8);
-            x_point = swin_block::<N, O>(
-                ctx, blk, stage, b as u8, x, x_point, side, dim, HEADS[s], &mut bufs,
+            swin_block(
+                ctx,
+                &net.encoder[s][b],
+                stage,
+                b as u8,
+                &mut x,
+                layout,
+                &mut bufs,
             );
         }
         if s + 1 < STAGES {
-            let mg = &net.merges[s];
-            skip_points[s + 1] = merge::<N, O>(
+            merge(
                 ctx,
-                mg,
+                &net.merges[s],
                 s as u8,
-                x,
-                x_point,
+                &x,
                 side,
-                dim,
-                skips[s + 1],
+                layout.dim,
+                &mut skips[s + 1],
                 &mut bufs,
             );
         }
         ctx.obs.stage_done(Phase::Encoder(s as u8));
     }
     let deepest = cfg.stage_dim(STAGES - 1);
-    x_point = norm_tokens::<N, O>(
+    norm_tokens(
         ctx,
         &net.norm,
         Point::BottleneckNorm,
-        x,
-        x_point,
+        &mut x,
         WINDOW_TOKENS,
-        deepest,
-        bufs.row,
+        &mut bufs.row[..deepest],
     );
     ctx.obs.stage_done(Phase::Bottleneck);
 
@@ -693,45 +819,50 @@ fn encoder_decoder<N: Numerics, O: Observer>(
     for i in 0..STAGES {
         let s = STAGES - 1 - i;
         let side = ModelConfig::stage_side(s);
-        let (dim, tokens) = (cfg.stage_dim(s), side * side);
+        let layout = Layout {
+            side,
+            dim: cfg.stage_dim(s),
+            heads: HEADS[s],
+        };
+        let tokens = side * side;
         if i > 0 {
             let step = i as u8;
-            let lin = &net.concats[i - 1];
-            x_point = concat::<N, O>(
+            concat(
                 ctx,
-                lin,
+                &net.concats[i - 1],
                 step,
-                x,
-                x_point,
-                skips[s],
-                skip_points[s],
+                &mut x,
+                &skips[s],
                 tokens,
-                dim,
+                layout.dim,
                 &mut bufs,
             );
             for b in 0..BLOCKS_PER_STAGE {
-                let blk = &net.decoder[i - 1][b];
                 let stage = Stage::Decoder(step);
-                x_point = swin_block::<N, O>(
-                    ctx, blk, stage, b as u8, x, x_point, side, dim, HEADS[s], &mut bufs,
+                swin_block(
+                    ctx,
+                    &net.decoder[i - 1][b],
+                    stage,
+                    b as u8,
+                    &mut x,
+                    layout,
+                    &mut bufs,
                 );
             }
         }
         if i + 1 < STAGES {
-            x_point = expand::<N, O>(
+            expand(
                 ctx,
                 &net.expands[i],
                 i as u8,
-                x,
-                x_point,
+                &mut x,
                 tokens,
-                dim,
+                layout.dim,
                 &mut bufs,
             );
         }
         ctx.obs.stage_done(Phase::Decoder(i as u8));
     }
-        x_point
 }
 
 /// The decoder's `norm_up`, the final x4 expand, its LayerNorm and the four
@@ -741,14 +872,14 @@ fn heads<N: Numerics, O: Observer>(
     cfg: &ModelConfig,
     plan: &MemoryPlan,
     arena: &mut [u8],
-    x_point: Point,
     ctx: &mut Ctx<'_, O>,
 ) {
     let h = &plan.head;
-    let [x, quality, angle, width, row, tile_in, tile_out] = carve(
+    let [x, xs, quality, angle, width, row, tile_in, tile_out] = carve(
         arena,
         [
             plan.x,
+            plan.x_scales,
             plan.quality,
             plan.angle,
             plan.width,
@@ -757,24 +888,23 @@ fn heads<N: Numerics, O: Observer>(
             h.tile_out,
         ],
     );
-    let x: &[N::Act] = typed(x);
+    let x = Tokens::<N>::new(x, xs);
     let (quality, angle, width): (&mut [N::Quality], &mut [N::Angle], &mut [N::Width]) =
         (typed(quality), typed(angle), typed(width));
     let (row, tile_in, tile_out): (&mut [f32], &mut [N::KernelIn], &mut [f32]) =
         (typed(row), typed(tile_in), typed(tile_out));
     let c = cfg.embed_dim as usize;
     let n = 16 * c;
-    let s_x = ctx.scales.scale(x_point);
     let map = ctx.scales.maps();
     let head = |j: usize| &net.heads[j * c..(j + 1) * c];
     let tokens = GRID * GRID;
     let mut start = 0;
     while start < tokens {
-                let m = TILE_ROWS.min(tokens - start);
+        let m = TILE_ROWS.min(tokens - start);
         let mut row_scales = [0.0f32; TILE_ROWS];
         for r in 0..m {
             let row = &mut row[..c];
-            load_row::<N>(&x[(start + r) * c..][..c], s_x, row);
+            x.load(start + r, row);
             layer_norm(row, &net.norm_up, ctx.eps);
             ctx.obs.observe(Point::NormUp, start + r, row);
             row_scales[r] = kernel_row_scaled::<N>(row, &mut tile_in[r * c..][..c]);

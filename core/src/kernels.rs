@@ -223,7 +223,11 @@ fn gemm_i8_body(
         }
         while i < m {
             let [s] = dot_i8_block([rows(i)], wr);
-            write(&mut out[i * n + col], s as f32 * a_scales[i] * w_scale, accumulate);
+            write(
+                &mut out[i * n + col],
+                s as f32 * a_scales[i] * w_scale,
+                accumulate,
+            );
             i += 1;
         }
     }

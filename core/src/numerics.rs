@@ -113,7 +113,7 @@ impl Numerics for F32 {
     fn act_to_kernel(act: f32) -> f32 {
         act
     }
-#[inline(always)]
+    #[inline(always)]
     fn row_scale(_: &[f32]) -> f32 {
         1.0
     }
@@ -159,7 +159,7 @@ impl Numerics for F16 {
     fn act_to_kernel(act: f32) -> f32 {
         act
     }
-#[inline(always)]
+    #[inline(always)]
     fn row_scale(_: &[f32]) -> f32 {
         1.0
     }
@@ -214,7 +214,7 @@ impl Numerics for Int8 {
     fn act_to_kernel(act: i8) -> i8 {
         act
     }
-fn row_scale(row: &[f32]) -> f32 {
+    fn row_scale(row: &[f32]) -> f32 {
         let max = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
         if max > 0.0 {
             max / 127.0

@@ -22,8 +22,8 @@
 //! 4. **post-processing**: the output planes only (the quality blur is in place).
 //!
 //! ```text
-//! network: | x | skip0 | skip1 | skip2 | skip3 | layer scratch |
-//! heads:   | x | quality | angle | width | head scratch |
+//! network: | x | x scales | skip0..3 | skip scales | layer scratch |
+//! heads:   | x | x scales | quality | angle | width | head scratch |
 //! prepare: | input | preprocessing planes |   (input inside x when it fits)
 //! ```
 
@@ -72,6 +72,8 @@ pub struct ElementSizes {
     pub angle: usize,
     /// Width plane element.
     pub width: usize,
+    /// Per-token scale of a stored token tensor (int8 only).
+    pub token_scale: usize,
 }
 
 impl ElementSizes {
@@ -84,6 +86,7 @@ impl ElementSizes {
                 quality: 4,
                 angle: 4,
                 width: 4,
+                token_scale: 0,
             },
             Precision::Int8 => Self {
                 activation: 1,
@@ -91,6 +94,7 @@ impl ElementSizes {
                 quality: 2,
                 angle: 1,
                 width: 1,
+                token_scale: 4,
             },
         }
     }
@@ -133,8 +137,12 @@ pub struct MemoryPlan {
     pub sizes: ElementSizes,
     /// The residual stream; the largest token tensor (56x56xC).
     pub x: Region,
+    /// Per-token scales of `x` (int8; empty otherwise).
+    pub x_scales: Region,
     /// `skip[0..4]`, the inputs of the encoder stages.
     pub skips: [Region; STAGES],
+    /// Per-token scales of the skips (int8; empty otherwise).
+    pub skip_scales: [Region; STAGES],
     /// Layer scratch of the network phase.
     pub layer: LayerScratch,
     /// The stored network input, `C_in x 224 x 224` activations.
@@ -172,11 +180,16 @@ impl MemoryPlan {
         let deepest = cfg.stage_dim(STAGES - 1);
         let widest_hidden = MLP_RATIO * deepest;
         let x = Region::at(0, tokens * c * s.activation);
-        let skip0 = x.then(tokens * c * s.activation);
+        let x_scales = x.then(tokens * s.token_scale);
+        let skip0 = x_scales.then(tokens * c * s.activation);
         let skip1 = skip0.then(tokens * c / 2 * s.activation);
         let skip2 = skip1.then(tokens * c / 4 * s.activation);
         let skip3 = skip2.then(tokens * c / 8 * s.activation);
-        let row = skip3.then(16 * c * 4);
+        let scales0 = skip3.then(tokens * s.token_scale);
+        let scales1 = scales0.then(tokens / 4 * s.token_scale);
+        let scales2 = scales1.then(tokens / 16 * s.token_scale);
+        let scales3 = scales2.then(tokens / 64 * s.token_scale);
+        let row = scales3.then(16 * c * 4);
         let window_in = row.then(WINDOW_TOKENS * deepest * s.kernel_input);
         let window_out = window_in.then(WINDOW_TOKENS * deepest * s.kernel_input);
         let qkv = window_out.then(3 * WINDOW_TOKENS * cfg.head_dim() * 4);
@@ -184,7 +197,7 @@ impl MemoryPlan {
         let tile_in = scores.then(TILE_ROWS * widest_hidden * s.kernel_input);
         let tile_out = tile_in.then(TILE_ROWS * widest_hidden * 4);
 
-        let quality = x.then(MAP_PIXELS * s.quality);
+        let quality = x_scales.then(MAP_PIXELS * s.quality);
         let angle = quality.then(MAP_PIXELS * s.angle);
         let width = angle.then(MAP_PIXELS * s.width);
         let head_row = width.then(c * 4);
@@ -202,7 +215,9 @@ impl MemoryPlan {
         Self {
             sizes: s,
             x,
+            x_scales,
             skips: [skip0, skip1, skip2, skip3],
+            skip_scales: [scales0, scales1, scales2, scales3],
             layer: LayerScratch {
                 row,
                 window_in,
@@ -263,14 +278,19 @@ impl MemoryPlan {
 mod tests {
     use super::*;
 
-    fn regions(p: &MemoryPlan) -> [Region; 17] {
+    fn regions(p: &MemoryPlan) -> [Region; 22] {
         let l = &p.layer;
         [
             p.x,
+            p.x_scales,
             p.skips[0],
             p.skips[1],
             p.skips[2],
             p.skips[3],
+            p.skip_scales[0],
+            p.skip_scales[1],
+            p.skip_scales[2],
+            p.skip_scales[3],
             l.row,
             l.window_in,
             l.window_out,
@@ -309,14 +329,15 @@ mod tests {
                 let p = MemoryPlan::new(&cfg, precision);
                 let r = regions(&p);
                 // Network phase: x, skips and layer scratch.
-                for i in 0..12 {
-                    for j in i + 1..12 {
+                for i in 0..17 {
+                    for j in i + 1..17 {
                         assert!(disjoint(r[i], r[j]), "{i} {j} {precision:?}");
                     }
                 }
                 // Heads phase: x, planes, head scratch.
                 let heads = [
                     p.x,
+                    p.x_scales,
                     p.quality,
                     p.angle,
                     p.width,
@@ -330,7 +351,13 @@ mod tests {
                     }
                 }
                 // Patch embedding: input, skip0 and layer scratch.
-                for other in [p.skips[0], p.layer.row, p.layer.tile_in, p.layer.tile_out] {
+                for other in [
+                    p.skips[0],
+                    p.skip_scales[0],
+                    p.layer.row,
+                    p.layer.tile_in,
+                    p.layer.tile_out,
+                ] {
                     assert!(disjoint(p.input, other));
                 }
                 assert!(disjoint(p.input, p.prepare));

@@ -23,6 +23,9 @@ const HALF: i64 = (IMAGE_SIZE / 2) as i64;
 pub const FILL_RELAX_SWEEPS: usize = 64;
 /// Over-relaxation factor of those sweeps (successive over-relaxation, `1 < ω < 2`).
 const FILL_OMEGA: f32 = 1.8;
+/// The relaxation stops early once no hole moves by more than this (metres, relative
+/// above 1 m).
+const FILL_TOLERANCE: f32 = 1e-6;
 
 /// A depth frame, row-major, `data.len() == width * height`.
 #[derive(Clone, Copy, Debug)]
@@ -303,12 +306,13 @@ impl Crop {
 ///    touches an already known pixel (8-neighbourhood) the mean of its known
 ///    neighbours, until no hole is left (two sweeps in practice; at most one per ring
 ///    of distance).
-/// 2. *Relaxation*: [`FILL_RELAX_SWEEPS`] successive over-relaxation sweeps
+/// 2. *Relaxation*: up to [`FILL_RELAX_SWEEPS`] successive over-relaxation sweeps
 ///    (Gauss–Seidel, ω = 1.8) over the holes' bounding box move every hole towards the
 ///    mean of its 4-neighbours inside the crop, converging to the harmonic (membrane)
 ///    interpolation of the surrounding valid depth; holes a few tens of pixels across
-///    converge within the sweeps, larger ones keep some of the seeding's shape. Valid
-///    pixels never change.
+///    converge within the sweeps, larger ones keep some of the seeding's shape. The
+///    sweeps stop early once no hole moves by more than 1 µm. Valid pixels never
+///    change. Cost: at most 64 passes over the holes' bounding box.
 ///
 /// The result is deterministic. It is smooth and bounded by the surrounding depth,
 /// but it is not OpenCV's inpainting pixel for pixel (which also propagates
@@ -434,8 +438,10 @@ fn fill_holes(
         }
     }
 
-    // 2. Relaxation towards the harmonic fill, holes only, over their bounding box.
+    // 2. Relaxation towards the harmonic fill, holes only, over their bounding box,
+    // until no hole moves by more than FILL_TOLERANCE (relative above 1 m).
     for _ in 0..FILL_RELAX_SWEEPS {
+        let mut moved = false;
         for r in r0..=r1 {
             for c in c0..=c1 {
                 if !is_hole(r, c) {
@@ -460,10 +466,17 @@ fn fill_holes(
                 if let (true, Some(o)) = (n > 0, out.get_mut(r * SIDE + c)) {
                     let w = 1.0 / n as f32;
                     let mean: f32 = vals.iter().take(n as usize).map(|&v| v * w).sum();
-                    // Over-relaxed step; written as a blend so huge depths cannot overflow.
-                    *o = (1.0 - FILL_OMEGA) * *o + FILL_OMEGA * mean;
+                    // Over-relaxed step; near f32::MAX it could overflow, then take the
+                    // plain (bounded) Gauss–Seidel step instead.
+                    let v = *o + FILL_OMEGA * (mean - *o);
+                    let v = if v.is_finite() { v } else { mean };
+                    moved |= !((v - *o).abs() <= FILL_TOLERANCE * v.abs().max(1.0));
+                    *o = v;
                 }
             }
+        }
+        if !moved {
+            break;
         }
     }
 }
@@ -681,6 +694,7 @@ mod tests {
             }
         }
         // The blob's centre is 15 px from valid depth; 64 sweeps get most of the way.
+        std::println!("worst fill error {worst} m");
         assert!(worst < 0.02, "worst fill error {worst}");
         // Thin holes are filled almost exactly; at the crop's edge the fill has zero
         // slope across the edge, so it is off by a fraction of the ramp's step there.
@@ -723,6 +737,27 @@ mod tests {
         assert_eq!(stats.filled, 224 * 224 - 1);
         assert!((stats.mean - 0.7).abs() < 1e-6);
         assert!(out.iter().all(|v| v.abs() < 1e-6));
+    }
+
+    #[test]
+    fn huge_depths_stay_finite() {
+        let mut data = vec![f32::MAX; 224 * 224];
+        for (i, d) in data.iter_mut().enumerate() {
+            if i % 3 == 0 {
+                *d = -f32::MAX;
+            } else if i % 5 == 0 {
+                *d = f32::NAN;
+            }
+        }
+        let frame = DepthFrame::Metres {
+            data: &data,
+            width: 224,
+            height: 224,
+        };
+        let mut out = vec![0f32; MAP_PIXELS];
+        let stats = prepare_depth(&frame, Crop { top: 0, left: 0 }, &mut out).unwrap();
+        assert!(stats.mean.is_finite());
+        assert!(out.iter().all(|v| (-1.0..=1.0).contains(v)));
     }
 
     #[test]
