@@ -94,6 +94,8 @@ impl Default for SimConfig {
 
 /// Largest number of scenes one run accepts.
 pub const MAX_SCENES: usize = 1_000_000;
+/// Largest simulated frame, in pixels (4096 x 4096).
+pub const MAX_PIXELS: usize = 1 << 24;
 
 /// Simulation failures.
 #[derive(Debug, thiserror::Error)]
@@ -215,6 +217,11 @@ impl Simulator {
             )));
         }
         cfg.intrinsics.validate()?;
+        if cfg.intrinsics.width * cfg.intrinsics.height > MAX_PIXELS {
+            return Err(SimError::Config(format!(
+                "at most {MAX_PIXELS} pixels per simulated frame"
+            )));
+        }
         panda::check_joint_limits(&cfg.joints)?;
         let camera = panda::camera_pose(&cfg.joints);
         let file_scene = cfg.scene_file.as_deref().map(Scene::load).transpose()?;

@@ -617,20 +617,23 @@ fn random_shape(rng: &mut Rng, too_wide: bool) -> Shape {
 
 /// A random scene for `seed`: 1 to `params.max_objects` upright objects in
 /// random positions and yaws inside the placement rectangle, at least 1 cm
-/// apart (footprint circles). The same seed gives the same scene on every
+/// apart (footprint circles; an object without a free spot after 50 tries
+/// is dropped, the first always fits). The same seed gives the same scene on every
 /// platform.
 pub fn random_scene(seed: u64, params: &SceneParams) -> Scene {
     let mut rng = Rng::new(seed, 0x5CE7E);
     let count = 1 + rng.below(params.max_objects.max(1) as u64) as usize;
     let mut objects: Vec<SceneObject> = Vec::with_capacity(count);
     for _ in 0..count {
+        // Draw the shape once and retry only its position, so large shapes are
+        // not under-represented; an object without a free spot is dropped.
+        let too_wide = rng.chance(params.too_wide_prob);
+        let shape = random_shape(&mut rng, too_wide);
+        let r = shape.footprint_radius();
         for _attempt in 0..50 {
-            let too_wide = rng.chance(params.too_wide_prob);
-            let shape = random_shape(&mut rng, too_wide);
             let x = params.centre[0] + rng.range(-1.0, 1.0) * params.half_extent[0];
             let y = params.centre[1] + rng.range(-1.0, 1.0) * params.half_extent[1];
             let yaw = rng.range(-PI, PI);
-            let r = shape.footprint_radius();
             let free = objects.iter().all(|o| {
                 let (dx, dy) = (o.position[0] - x, o.position[1] - y);
                 (dx * dx + dy * dy).sqrt() >= r + o.shape.footprint_radius() + 0.01
