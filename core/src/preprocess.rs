@@ -470,7 +470,7 @@ fn fill_holes(
                     // plain (bounded) Gauss–Seidel step instead.
                     let v = *o + FILL_OMEGA * (mean - *o);
                     let v = if v.is_finite() { v } else { mean };
-                    moved |= !((v - *o).abs() <= FILL_TOLERANCE * v.abs().max(1.0));
+                    moved |= (v - *o).abs() > FILL_TOLERANCE * v.abs().max(1.0);
                     *o = v;
                 }
             }
