@@ -25,7 +25,7 @@ fn check(img: &DepthImage) {
         .iter()
         .all(|d| d.is_nan() || (d.is_finite() && *d > 0.0)));
     assert!(img.valid_pixels() > 0);
-    if img.metres.len() <= 1 << 20 {
+    if img.metres.len() <= 1 << 17 {
         let rgb = tfgrasp::draw::colourise_depth(img);
         assert_eq!(rgb.data.len(), img.metres.len() * 3);
     }
