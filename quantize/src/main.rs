@@ -1,0 +1,535 @@
+//! `tfgrasp-quantize`: convert TF-Grasp checkpoints to `.tfg` blobs, calibrate int8,
+//! and measure grasp accuracy on Cornell and Jacquard.
+//!
+//! Exit codes: 0 success; 1 `check` found the accuracy gap past the tolerance; 2 any
+//! error (bad arguments included), reported as one `error: ...` line on stderr.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{anyhow, bail, ensure, Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use tfgrasp_core::{Grasp, Model, Precision};
+use tfgrasp_quantize::calibrate::{Calibrator, Method};
+use tfgrasp_quantize::checkpoint;
+use tfgrasp_quantize::convert::build_blob;
+use tfgrasp_quantize::dataset::{list_samples, load_sample, DatasetSpec, SampleRef};
+use tfgrasp_quantize::eval::{self, EvalOptions, EvalReport, LoadedModel, ModelSource};
+use tfgrasp_quantize::metric::IouMethod;
+
+#[derive(Parser)]
+#[command(name = "tfgrasp-quantize", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Convert a checkpoint (.pt or .safetensors) to a .tfg blob.
+    Convert(ConvertArgs),
+    /// Grasp accuracy of a checkpoint (run as f32) or a .tfg blob on a dataset.
+    Eval(EvalArgs),
+    /// Compare the accuracy of a checkpoint and a blob; exit 1 if the gap exceeds the tolerance.
+    Check(CheckArgs),
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum PrecisionArg {
+    F32,
+    F16,
+    Int8,
+}
+
+impl From<PrecisionArg> for Precision {
+    fn from(p: PrecisionArg) -> Self {
+        match p {
+            PrecisionArg::F32 => Precision::F32,
+            PrecisionArg::F16 => Precision::F16,
+            PrecisionArg::Int8 => Precision::Int8,
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum IouArg {
+    /// The reference's pixel-counting IoU (compare with published numbers).
+    Rasterised,
+    /// Exact polygon-intersection IoU.
+    Exact,
+}
+
+impl From<IouArg> for IouMethod {
+    fn from(m: IouArg) -> Self {
+        match m {
+            IouArg::Rasterised => IouMethod::Rasterised,
+            IouArg::Exact => IouMethod::Exact,
+        }
+    }
+}
+
+#[derive(clap::Args)]
+struct ConvertArgs {
+    /// PyTorch state dict (.pt) or safetensors file.
+    checkpoint: PathBuf,
+    /// Weight precision of the blob.
+    #[arg(long, value_enum)]
+    precision: PrecisionArg,
+    /// Calibration data for int8: cornell:DIR or jacquard:DIR.
+    #[arg(long, value_name = "DATASET")]
+    calibrate: Option<DatasetSpec>,
+    /// Calibrate on the first N samples of the dataset.
+    #[arg(long, value_name = "N", default_value_t = 16)]
+    calibration_images: usize,
+    /// Activation-scale method: minmax or percentile:P.
+    #[arg(long, default_value = "percentile:99.99")]
+    method: Method,
+    /// Where to write the blob.
+    #[arg(long, short)]
+    output: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct ScoreArgs {
+    /// Dataset: cornell:DIR or jacquard:DIR.
+    #[arg(long)]
+    dataset: DatasetSpec,
+    /// Score the best of the N strongest grasps (1 is the standard protocol).
+    #[arg(long, value_name = "N", default_value_t = 1,
+          value_parser = clap::value_parser!(u16).range(1..=eval::MAX_GRASPS as i64))]
+    grasps: u16,
+    /// Rectangle overlap measure.
+    #[arg(long, value_enum, default_value = "rasterised")]
+    iou: IouArg,
+    /// Worker threads (default: the machine's cores).
+    #[arg(long, value_name = "N")]
+    jobs: Option<usize>,
+    /// Print exactly one JSON object on stdout instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+impl ScoreArgs {
+    fn options(&self) -> EvalOptions {
+        EvalOptions {
+            grasps: usize::from(self.grasps),
+            iou: self.iou.into(),
+            threads: self.jobs.unwrap_or_else(eval::default_threads).max(1),
+            ..EvalOptions::default()
+        }
+    }
+
+    fn iou_name(&self) -> &'static str {
+        match self.iou {
+            IouArg::Rasterised => "rasterised",
+            IouArg::Exact => "exact",
+        }
+    }
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Checkpoint (.pt / .safetensors, run as f32) or .tfg blob.
+    model: PathBuf,
+    #[command(flatten)]
+    score: ScoreArgs,
+}
+
+#[derive(clap::Args)]
+struct CheckArgs {
+    /// Reference checkpoint (run as f32).
+    checkpoint: PathBuf,
+    /// The .tfg blob to check against it.
+    blob: PathBuf,
+    /// Largest accepted accuracy gap, in percentage points.
+    #[arg(long, value_name = "PP", default_value_t = 1.25)]
+    tolerance: f64,
+    #[command(flatten)]
+    score: ScoreArgs,
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            // --help and --version print and succeed; usage errors exit 2.
+            let _ = e.print();
+            return if e.use_stderr() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::SUCCESS
+            };
+        }
+    };
+    let result = match cli.command {
+        Command::Convert(args) => convert(&args).map(|()| ExitCode::SUCCESS),
+        Command::Eval(args) => eval_cmd(&args).map(|()| ExitCode::SUCCESS),
+        Command::Check(args) => check(&args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// A progress bar on stderr, or `None` when stderr is not a terminal or output is JSON
+/// (scripts and logs get no control sequences).
+fn progress(len: usize, what: &str, json: bool) -> Option<ProgressBar> {
+    if json || !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let bar = ProgressBar::new(len as u64);
+    let style =
+        ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} images, {elapsed} (eta {eta})")
+            .map(|s| s.progress_chars("=> "))
+            .unwrap_or_else(|_| ProgressStyle::default_bar());
+    bar.set_style(style);
+    bar.set_message(what.to_owned());
+    Some(bar)
+}
+
+fn precision_name(p: Precision) -> &'static str {
+    match p {
+        Precision::F32 => "f32",
+        Precision::F16 => "f16",
+        Precision::Int8 => "int8",
+    }
+}
+
+fn kib(bytes: usize) -> usize {
+    bytes.div_ceil(1024)
+}
+
+fn convert(args: &ConvertArgs) -> Result<()> {
+    let precision = Precision::from(args.precision);
+    match (precision, &args.calibrate) {
+        (Precision::Int8, None) => bail!(
+            "--precision int8 needs calibration data: add --calibrate cornell:DIR or jacquard:DIR"
+        ),
+        (Precision::F32 | Precision::F16, Some(_)) => {
+            bail!("--calibrate applies only to --precision int8")
+        }
+        _ => {}
+    }
+    let (ck, cfg) = checkpoint::load_validated(&args.checkpoint)
+        .with_context(|| format!("cannot import checkpoint {}", args.checkpoint.display()))?;
+    let scales = match &args.calibrate {
+        Some(spec) => Some(calibrate(
+            &ck,
+            &cfg,
+            spec,
+            args.calibration_images,
+            args.method,
+        )?),
+        None => None,
+    };
+    let blob = build_blob(&ck, &cfg, precision, scales.as_deref())
+        .with_context(|| format!("cannot convert {}", args.checkpoint.display()))?;
+    drop(ck);
+    let model = Model::from_bytes(blob.as_bytes())
+        .map_err(|e| anyhow!("internal error: the blob just built does not load: {e}"))?;
+    let working = model.plan().working_bytes();
+    write_atomically(&args.output, blob.as_bytes())?;
+    println!(
+        "wrote {}: {:.1} MB {} blob, working memory {working} bytes ({} KiB)",
+        args.output.display(),
+        blob.as_bytes().len() as f64 / 1e6,
+        precision_name(precision),
+        kib(working),
+    );
+    Ok(())
+}
+
+/// Activation scales from the f32 model run on the first `count` samples of `spec`.
+fn calibrate(
+    ck: &checkpoint::Checkpoint,
+    cfg: &tfgrasp_core::ModelConfig,
+    spec: &DatasetSpec,
+    count: usize,
+    method: Method,
+) -> Result<Vec<f32>> {
+    ensure!(count > 0, "--calibration-images must be at least 1");
+    let samples = list_samples(spec).with_context(|| format!("calibration dataset {spec}"))?;
+    let samples = &samples[..count.min(samples.len())];
+    let f32_blob = build_blob(ck, cfg, Precision::F32, None).context("building the f32 model")?;
+    let model = Model::from_bytes(f32_blob.as_bytes())
+        .map_err(|e| anyhow!("internal error: the f32 blob does not load: {e}"))?;
+    let bar = progress(samples.len(), "calibrating", false);
+    let mut cal = Calibrator::default();
+    for s in samples {
+        let sample = load_sample(s, cfg.input_channels())?;
+        cal.observe_inputs(&model, [sample.input.as_slice()])
+            .with_context(|| format!("calibrating on sample {}", s.id))?;
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    }
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let method_name = match method {
+        Method::MinMax => "minmax".to_owned(),
+        Method::Percentile(p) => format!("percentile:{p}"),
+    };
+    println!(
+        "calibrated int8 activation scales on {} {spec} image(s) ({method_name})",
+        samples.len()
+    );
+    Ok(cal.scales(method))
+}
+
+/// Writes `bytes` to a temporary file beside `path`, then renames it over `path`, so
+/// an interrupted run never leaves a truncated blob.
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    let name = path
+        .file_name()
+        .with_context(|| format!("output {} is not a file name", path.display()))?;
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(name);
+    tmp_name.push(format!(".{}.tmp", std::process::id()));
+    let tmp = path.with_file_name(tmp_name);
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    };
+    write().map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        anyhow!("cannot write {}: {e}", path.display())
+    })
+}
+
+fn describe(path: &Path, m: &LoadedModel) -> String {
+    let kind = match m.source {
+        ModelSource::Checkpoint => "checkpoint",
+        ModelSource::Blob => "blob",
+    };
+    format!(
+        "{} ({kind}, {}, embed {}, {} input channel(s))",
+        path.display(),
+        precision_name(m.precision),
+        m.config.embed_dim,
+        m.config.input_channels()
+    )
+}
+
+fn run_eval(
+    models: &[&LoadedModel],
+    args: &ScoreArgs,
+) -> Result<(Vec<SampleRef>, Vec<EvalReport>)> {
+    let samples =
+        list_samples(&args.dataset).with_context(|| format!("dataset {}", args.dataset))?;
+    let bar = progress(samples.len(), "evaluating", args.json);
+    let tick = || {
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    };
+    let reports = eval::evaluate(models, &samples, &args.options(), &tick)?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    Ok((samples, reports))
+}
+
+#[derive(Serialize)]
+struct JsonGrasp {
+    row: f32,
+    col: f32,
+    angle: f32,
+    length: f32,
+    width: f32,
+    quality: f32,
+}
+
+impl From<&Grasp> for JsonGrasp {
+    fn from(g: &Grasp) -> Self {
+        Self {
+            row: g.row,
+            col: g.col,
+            angle: g.angle,
+            length: g.length,
+            width: g.jaw,
+            quality: g.quality,
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct JsonImage<'a> {
+    id: &'a str,
+    correct: bool,
+    iou: f32,
+    grasp: Option<JsonGrasp>,
+}
+
+#[derive(Serialize)]
+struct JsonEval<'a> {
+    model: String,
+    source: &'static str,
+    precision: &'static str,
+    dataset: String,
+    iou_method: &'static str,
+    images: usize,
+    correct: usize,
+    accuracy: f64,
+    grasps_considered: usize,
+    per_image: Vec<JsonImage<'a>>,
+}
+
+fn json_eval<'a>(
+    path: &Path,
+    m: &LoadedModel,
+    r: &'a EvalReport,
+    args: &ScoreArgs,
+) -> JsonEval<'a> {
+    JsonEval {
+        model: path.display().to_string(),
+        source: match m.source {
+            ModelSource::Checkpoint => "checkpoint",
+            ModelSource::Blob => "blob",
+        },
+        precision: precision_name(m.precision),
+        dataset: args.dataset.to_string(),
+        iou_method: args.iou_name(),
+        images: r.images(),
+        correct: r.correct(),
+        accuracy: r.accuracy(),
+        grasps_considered: r.grasps_considered,
+        per_image: r
+            .per_image
+            .iter()
+            .map(|i| JsonImage {
+                id: &i.id,
+                correct: i.correct,
+                iou: i.iou,
+                grasp: i.top1.as_ref().map(JsonGrasp::from),
+            })
+            .collect(),
+    }
+}
+
+fn accuracy_line(r: &EvalReport, iou: &str) -> String {
+    format!(
+        "top-{} accuracy {:.2}% ({}/{} images; {iou} IoU > 0.25, angle within 30 deg)",
+        r.grasps_considered,
+        r.accuracy() * 100.0,
+        r.correct(),
+        r.images()
+    )
+}
+
+fn print_json(value: &impl Serialize) -> Result<()> {
+    let s = serde_json::to_string_pretty(value).context("encoding JSON")?;
+    println!("{s}");
+    Ok(())
+}
+
+fn eval_cmd(args: &EvalArgs) -> Result<()> {
+    let model = eval::load_model(&args.model)?;
+    let (_, reports) = run_eval(&[&model], &args.score)?;
+    let r = &reports[0];
+    if args.score.json {
+        return print_json(&json_eval(&args.model, &model, r, &args.score));
+    }
+    println!("model: {}", describe(&args.model, &model));
+    println!("dataset: {} ({} images)", args.score.dataset, r.images());
+    println!("{}", accuracy_line(r, args.score.iou_name()));
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct JsonDisagreement<'a> {
+    id: &'a str,
+    checkpoint_correct: bool,
+    blob_correct: bool,
+}
+
+#[derive(Serialize)]
+struct JsonCheck<'a> {
+    checkpoint: JsonEval<'a>,
+    blob: JsonEval<'a>,
+    accuracy_gap_pp: f64,
+    tolerance_pp: f64,
+    within_tolerance: bool,
+    disagreements: Vec<JsonDisagreement<'a>>,
+}
+
+fn check(args: &CheckArgs) -> Result<ExitCode> {
+    ensure!(
+        args.tolerance.is_finite() && args.tolerance >= 0.0,
+        "--tolerance must be a non-negative number of percentage points"
+    );
+    let reference = eval::load_model(&args.checkpoint)?;
+    let candidate = eval::load_model(&args.blob)?;
+    let (_, reports) = run_eval(&[&reference, &candidate], &args.score)?;
+    let (a, b) = (&reports[0], &reports[1]);
+    let gap = eval::accuracy_gap_pp(a, b);
+    let ok = eval::within_tolerance(gap, args.tolerance);
+    let diff = eval::disagreements(a, b);
+    if args.score.json {
+        print_json(&JsonCheck {
+            checkpoint: json_eval(&args.checkpoint, &reference, a, &args.score),
+            blob: json_eval(&args.blob, &candidate, b, &args.score),
+            accuracy_gap_pp: gap,
+            tolerance_pp: args.tolerance,
+            within_tolerance: ok,
+            disagreements: diff
+                .iter()
+                .map(|d| JsonDisagreement {
+                    id: &d.id,
+                    checkpoint_correct: d.first_correct,
+                    blob_correct: d.second_correct,
+                })
+                .collect(),
+        })?;
+    } else {
+        let iou = args.score.iou_name();
+        println!("dataset: {} ({} images)", args.score.dataset, a.images());
+        println!(
+            "checkpoint {}: {}",
+            describe(&args.checkpoint, &reference),
+            accuracy_line(a, iou)
+        );
+        println!(
+            "blob {}: {}",
+            describe(&args.blob, &candidate),
+            accuracy_line(b, iou)
+        );
+        let verdict = |c: bool| if c { "correct" } else { "wrong" };
+        if diff.is_empty() {
+            println!("verdicts agree on every image");
+        } else {
+            println!("verdicts differ on {} image(s):", diff.len());
+            for d in &diff {
+                println!(
+                    "  {}: checkpoint {}, blob {}",
+                    d.id,
+                    verdict(d.first_correct),
+                    verdict(d.second_correct)
+                );
+            }
+        }
+        println!(
+            "accuracy gap {gap:.2} pp, tolerance {:.2} pp: {}",
+            args.tolerance,
+            if ok {
+                "within tolerance"
+            } else {
+                "PAST TOLERANCE"
+            }
+        );
+    }
+    Ok(if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
