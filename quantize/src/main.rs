@@ -154,14 +154,17 @@ struct CheckArgs {
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
-        Err(e) => {
-            // --help and --version print and succeed; usage errors exit 2.
+        // --help and --version print and succeed.
+        Err(e) if !e.use_stderr() => {
             let _ = e.print();
-            return if e.use_stderr() {
-                ExitCode::from(2)
-            } else {
-                ExitCode::SUCCESS
-            };
+            return ExitCode::SUCCESS;
+        }
+        // Usage errors: clap's first line (`error: ...`), exit 2.
+        Err(e) => {
+            let text = e.render().to_string();
+            let first = text.lines().next().unwrap_or("error: invalid arguments");
+            eprintln!("{} (see --help)", first.trim_end());
+            return ExitCode::from(2);
         }
     };
     let result = match cli.command {
@@ -172,10 +175,27 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", one_line(&e));
             ExitCode::from(2)
         }
     }
+}
+
+/// The error and its causes on one line, `: `-separated, skipping a cause whose text
+/// the message before it already ends with (`ImportError::Io` shows its source).
+fn one_line(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if out.ends_with(&text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&text);
+    }
+    out.replace('\n', " ")
 }
 
 /// A progress bar on stderr, or `None` when stderr is not a terminal or output is JSON
@@ -285,8 +305,13 @@ fn calibrate(
 }
 
 /// Writes `bytes` to a temporary file beside `path`, then renames it over `path`, so
-/// an interrupted run never leaves a truncated blob.
+/// an interrupted run never leaves a truncated blob. An existing non-regular file
+/// (`/dev/stdout`, a pipe) is written in place instead.
 fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    let fail = |e: std::io::Error| anyhow!("cannot write {}: {e}", path.display());
+    if std::fs::metadata(path).is_ok_and(|m| !m.is_file()) {
+        return std::fs::write(path, bytes).map_err(fail);
+    }
     let name = path
         .file_name()
         .with_context(|| format!("output {} is not a file name", path.display()))?;
@@ -302,7 +327,7 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
     };
     write().map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
-        anyhow!("cannot write {}: {e}", path.display())
+        fail(e)
     })
 }
 
