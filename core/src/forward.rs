@@ -238,10 +238,12 @@ fn window_tokens(
     (token, region)
 }
 
-/// One head's attention over a window: `softmax(q k^T + bias + mask) v` into
-/// the head's columns of `window_out`.
+/// One head's attention over a window: `softmax(q k^T / sqrt(d) + bias + mask) v`
+/// into the head's columns of `window_out`. `qkv` holds the head's q, k and v
+/// (`49 x hd` each); both products run on the f32 matrix kernel.
 #[allow(clippy::too_many_arguments)]
 fn window_head<N: Numerics>(
+    kernels: &Kernels,
     blk: &Block<'_, N::Weight>,
     h: usize,
     heads: usize,
@@ -249,7 +251,6 @@ fn window_head<N: Numerics>(
     region: &[u8; WINDOW_TOKENS],
     qkv: &mut [f32],
     scores: &mut [f32],
-    out_row: &mut [f32],
     window_out: &mut [N::KernelIn],
     dim: usize,
     inv_att: f32,
@@ -257,38 +258,62 @@ fn window_head<N: Numerics>(
     let n = WINDOW_TOKENS;
     let (q, rest) = qkv.split_at_mut(n * hd);
     let (k, v) = rest.split_at_mut(n * hd);
+    let (q, k, v) = (&mut q[..n * hd], &mut k[..n * hd], &v[..n * hd]);
     let q_scale = 1.0 / libm::sqrtf(hd as f32);
+    for x in q.iter_mut() {
+        *x *= q_scale;
+    }
+    let keys = Matrix {
+        rows: n,
+        cols: hd,
+        stride: hd,
+        data: &*k,
+        scales: &[],
+    };
+    (kernels.f32)(q, n, &keys, scores, false);
     for t1 in 0..n {
         let (i1, j1) = (t1 / WINDOW, t1 % WINDOW);
-        let qrow = &q[t1 * hd..][..hd];
         let logits = &mut scores[t1 * n..][..n];
         let mut max = f32::NEG_INFINITY;
-        for t2 in 0..n {
+        for (t2, logit) in logits.iter_mut().enumerate() {
             let (i2, j2) = (t2 / WINDOW, t2 % WINDOW);
             let rel = (i1 + WINDOW - 1 - i2) * (2 * WINDOW - 1) + (j1 + WINDOW - 1 - j2);
-            let mut logit =
-                dot(qrow, &k[t2 * hd..][..hd]) * q_scale + blk.relative_bias[rel * heads + h];
+            *logit += blk.relative_bias[rel * heads + h];
             if region[t1] != region[t2] {
-                logit += MASKED;
+                *logit += MASKED;
             }
-            logits[t2] = logit;
-            max = max.max(logit);
+            max = max.max(*logit);
         }
         let mut sum = 0.0;
         for l in logits.iter_mut() {
             *l = libm::expf(*l - max);
             sum += *l;
         }
-        let out = &mut out_row[..hd];
-        out.fill(0.0);
         let inv_sum = 1.0 / sum;
-        for (t2, p) in logits.iter().enumerate() {
-            let p = p * inv_sum;
-            for (o, vv) in out.iter_mut().zip(&v[t2 * hd..][..hd]) {
-                *o += p * vv;
-            }
+        for l in logits.iter_mut() {
+            *l *= inv_sum;
         }
-        kernel_row::<N>(out, inv_att, &mut window_out[t1 * dim + h * hd..][..hd]);
+    }
+    // v^T (hd x 49) into q's space, then out = P v into k's space.
+    for t in 0..n {
+        for j in 0..hd {
+            q[j * n + t] = v[t * hd + j];
+        }
+    }
+    let values = Matrix {
+        rows: hd,
+        cols: n,
+        stride: n,
+        data: &*q,
+        scales: &[],
+    };
+    (kernels.f32)(scores, n, &values, k, false);
+    for t in 0..n {
+        kernel_row::<N>(
+            &k[t * hd..][..hd],
+            inv_att,
+            &mut window_out[t * dim + h * hd..][..hd],
+        );
     }
 }
 
@@ -335,6 +360,7 @@ fn attention<N: Numerics, O: Observer>(
                     add_bias(out, &blk.qkv.bias[lo..lo + hd]);
                 }
                 window_head::<N>(
+                    ctx.kernels,
                     blk,
                     h,
                     heads,
@@ -342,7 +368,6 @@ fn attention<N: Numerics, O: Observer>(
                     &region,
                     bufs.qkv,
                     bufs.scores,
-                    bufs.row,
                     bufs.window_out,
                     dim,
                     1.0 / s_att,

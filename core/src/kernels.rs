@@ -225,7 +225,7 @@ fn gemm_i8_body(
             let [s] = dot_i8_block([rows(i)], wr);
             write(
                 &mut out[i * n + col],
-                s as f32 * a_scales[i] * w_scale,
+                s as f32 * (a_scales[i] * w_scale),
                 accumulate,
             );
             i += 1;
@@ -247,16 +247,158 @@ fn gemm_i8_portable(a: &[i8], s: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut
 
 #[cfg(target_arch = "x86_64")]
 mod x86 {
+    //! AVX2 micro-kernels: blocks of 4 input rows x 2 weight rows, reduction
+    //! dimension contiguous in both, horizontal sums once per block.
+    //!
+    //! int8 widens 16 values to i16 and multiplies pairs into i32 lanes
+    //! (`vpmaddwd`, no saturation possible: |i8 x i8| x 2 < 2^15 x 2), so the
+    //! i32 sums are exact and equal the portable kernel's bit for bit.
+
+    use core::arch::x86_64::*;
+
     use super::*;
 
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn gemm_f32_avx2(a: &[f32], m: usize, w: &Matrix<'_, f32>, out: &mut [f32], acc: bool) {
-        gemm_f32_body(a, m, w, out, acc)
+    /// Input rows per block.
+    const R: usize = 4;
+    /// Weight rows per block.
+    const C: usize = 2;
+
+    #[inline(always)]
+    fn hsum_epi32(v: __m256i) -> i32 {
+        // SAFETY: only called from functions compiled with AVX2 enabled.
+        unsafe {
+            let s = _mm_add_epi32(_mm256_castsi256_si128(v), _mm256_extracti128_si256(v, 1));
+            let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b01_00_11_10));
+            let s = _mm_add_epi32(s, _mm_shuffle_epi32(s, 0b10_11_00_01));
+            _mm_cvtsi128_si32(s)
+        }
     }
 
-    #[target_feature(enable = "avx2,fma,f16c")]
-    unsafe fn gemm_f16_avx2(a: &[f32], m: usize, w: &Matrix<'_, f16>, out: &mut [f32], acc: bool) {
-        gemm_f16_body(a, m, w, out, acc)
+    #[inline(always)]
+    fn hsum_ps(v: __m256) -> f32 {
+        // SAFETY: only called from functions compiled with AVX2 enabled.
+        unsafe {
+            let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
+            let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+            let s = _mm_add_ss(s, _mm_shuffle_ps(s, s, 0b01));
+            _mm_cvtss_f32(s)
+        }
+    }
+
+    /// Dot products of `RR` rows of `a` with `CC` weight rows, each `k` long.
+    ///
+    /// # Safety
+    /// AVX2 must be available, and every pointer must be valid for `k` reads.
+    #[inline(always)]
+    unsafe fn dot_i8<const RR: usize, const CC: usize>(
+        a: [*const i8; RR],
+        w: [*const i8; CC],
+        k: usize,
+    ) -> [[i32; CC]; RR] {
+        // SAFETY (whole body): loads stay below `k` elements from each pointer,
+        // which the caller guarantees are readable; AVX2 is enabled.
+        unsafe {
+            let mut acc = [[_mm256_setzero_si256(); CC]; RR];
+            let mut p = 0;
+            while p + 16 <= k {
+                let mut wv = [_mm256_setzero_si256(); CC];
+                for c in 0..CC {
+                    wv[c] = _mm256_cvtepi8_epi16(_mm_loadu_si128(w[c].add(p).cast()));
+                }
+                for r in 0..RR {
+                    let av = _mm256_cvtepi8_epi16(_mm_loadu_si128(a[r].add(p).cast()));
+                    for c in 0..CC {
+                        acc[r][c] = _mm256_add_epi32(acc[r][c], _mm256_madd_epi16(av, wv[c]));
+                    }
+                }
+                p += 16;
+            }
+            let mut out = [[0i32; CC]; RR];
+            for r in 0..RR {
+                for c in 0..CC {
+                    out[r][c] = hsum_epi32(acc[r][c]);
+                }
+            }
+            while p < k {
+                for r in 0..RR {
+                    for c in 0..CC {
+                        out[r][c] += i32::from(*a[r].add(p)) * i32::from(*w[c].add(p));
+                    }
+                }
+                p += 1;
+            }
+            out
+        }
+    }
+
+    /// As [`dot_i8`] for f32 inputs and weights loaded by `load` (f32 or f16).
+    ///
+    /// # Safety
+    /// AVX2 and FMA (and F16C for f16) must be available, and every pointer
+    /// must be valid for `k` reads.
+    #[inline(always)]
+    unsafe fn dot_f32<W: Copy, const RR: usize, const CC: usize>(
+        a: [*const f32; RR],
+        w: [*const W; CC],
+        k: usize,
+        load8: impl Fn(*const W) -> __m256,
+        load1: impl Fn(W) -> f32,
+    ) -> [[f32; CC]; RR] {
+        // SAFETY (whole body): as for `dot_i8`.
+        unsafe {
+            let mut acc = [[_mm256_setzero_ps(); CC]; RR];
+            let mut p = 0;
+            while p + 8 <= k {
+                let mut wv = [_mm256_setzero_ps(); CC];
+                for c in 0..CC {
+                    wv[c] = load8(w[c].add(p));
+                }
+                for r in 0..RR {
+                    let av = _mm256_loadu_ps(a[r].add(p));
+                    for c in 0..CC {
+                        acc[r][c] = _mm256_fmadd_ps(av, wv[c], acc[r][c]);
+                    }
+                }
+                p += 8;
+            }
+            let mut out = [[0.0f32; CC]; RR];
+            for r in 0..RR {
+                for c in 0..CC {
+                    out[r][c] = hsum_ps(acc[r][c]);
+                }
+            }
+            while p < k {
+                for r in 0..RR {
+                    for c in 0..CC {
+                        out[r][c] += *a[r].add(p) * load1(*w[c].add(p));
+                    }
+                }
+                p += 1;
+            }
+            out
+        }
+    }
+
+    /// Checks the slices cover everything a product reads and writes.
+    fn covers<A, W>(a: &[A], m: usize, w: &Matrix<'_, W>, out: &[f32]) -> bool {
+        let (k, n) = (w.cols, w.rows);
+        a.len() >= m * k && out.len() >= m * n && (n == 0 || w.data.len() >= (n - 1) * w.stride + k)
+    }
+
+    /// Runs `block` over 4x2 tiles of (input rows, weight rows) and the edges.
+    #[inline(always)]
+    fn tiles(m: usize, n: usize, mut block: impl FnMut(usize, usize, usize, usize)) {
+        let mut col = 0;
+        while col < n {
+            let cc = C.min(n - col);
+            let mut i = 0;
+            while i < m {
+                let rr = R.min(m - i);
+                block(i, rr, col, cc);
+                i += rr;
+            }
+            col += cc;
+        }
     }
 
     #[target_feature(enable = "avx2,fma")]
@@ -268,18 +410,124 @@ mod x86 {
         out: &mut [f32],
         acc: bool,
     ) {
-        gemm_i8_body(a, s, m, w, out, acc)
+        if !covers(a, m, w, out) || s.len() < m || w.scales.len() < w.rows {
+            return gemm_i8_body(a, s, m, w, out, acc);
+        }
+        let (k, n) = (w.cols, w.rows);
+        tiles(m, n, |i, rr, col, cc| {
+            macro_rules! dot {
+                ($r:literal, $c:literal) => {
+                    || {
+                        // SAFETY: `covers` checked rows i..i+rr of `a` and weight rows
+                        // col..col+cc are in bounds for k elements; AVX2 is enabled here.
+                        unsafe {
+                            dot_i8::<$r, $c>(
+                                core::array::from_fn(|r| a.as_ptr().add((i + r) * k)),
+                                core::array::from_fn(|c| w.data.as_ptr().add((col + c) * w.stride)),
+                                k,
+                            )
+                        }
+                    }
+                };
+            }
+            let mut emit = |sums: &[[i32; 2]], cols: usize| {
+                for (r, row) in sums.iter().enumerate() {
+                    for c in 0..cols {
+                        let v = row[c] as f32 * (s[i + r] * w.scales[col + c]);
+                        write(&mut out[(i + r) * n + col + c], v, acc);
+                    }
+                }
+            };
+            match (rr, cc) {
+                (4, 2) => emit(&dot!(4, 2)(), 2),
+                (3, 2) => emit(&dot!(3, 2)(), 2),
+                (2, 2) => emit(&dot!(2, 2)(), 2),
+                (1, 2) => emit(&dot!(1, 2)(), 2),
+                (4, _) => emit(&dot!(4, 1)().map(|[x]| [x, 0]), 1),
+                (3, _) => emit(&dot!(3, 1)().map(|[x]| [x, 0]), 1),
+                (2, _) => emit(&dot!(2, 1)().map(|[x]| [x, 0]), 1),
+                _ => emit(&dot!(1, 1)().map(|[x]| [x, 0]), 1),
+            }
+        });
+    }
+
+    #[target_feature(enable = "avx2,fma,f16c")]
+    unsafe fn gemm_float_avx2<W: Copy>(
+        a: &[f32],
+        m: usize,
+        w: &Matrix<'_, W>,
+        out: &mut [f32],
+        acc: bool,
+        load8: impl Fn(*const W) -> __m256 + Copy,
+        load1: impl Fn(W) -> f32 + Copy,
+    ) {
+        let (k, n) = (w.cols, w.rows);
+        tiles(m, n, |i, rr, col, cc| {
+            macro_rules! dot {
+                ($r:literal, $c:literal) => {
+                    || {
+                        // SAFETY: the caller checked `covers`: rows i..i+rr of `a` and
+                        // weight rows col..col+cc are in bounds for k elements; AVX2,
+                        // FMA and F16C are enabled here.
+                        unsafe {
+                            dot_f32::<W, $r, $c>(
+                                core::array::from_fn(|r| a.as_ptr().add((i + r) * k)),
+                                core::array::from_fn(|c| w.data.as_ptr().add((col + c) * w.stride)),
+                                k,
+                                load8,
+                                load1,
+                            )
+                        }
+                    }
+                };
+            }
+            let mut emit = |sums: &[[f32; 2]], cols: usize| {
+                for (r, row) in sums.iter().enumerate() {
+                    for c in 0..cols {
+                        write(&mut out[(i + r) * n + col + c], row[c], acc);
+                    }
+                }
+            };
+            match (rr, cc) {
+                (4, 2) => emit(&dot!(4, 2)(), 2),
+                (3, 2) => emit(&dot!(3, 2)(), 2),
+                (2, 2) => emit(&dot!(2, 2)(), 2),
+                (1, 2) => emit(&dot!(1, 2)(), 2),
+                (4, _) => emit(&dot!(4, 1)().map(|[x]| [x, 0.0]), 1),
+                (3, _) => emit(&dot!(3, 1)().map(|[x]| [x, 0.0]), 1),
+                (2, _) => emit(&dot!(2, 1)().map(|[x]| [x, 0.0]), 1),
+                _ => emit(&dot!(1, 1)().map(|[x]| [x, 0.0]), 1),
+            }
+        });
     }
 
     pub(super) fn f32_entry(a: &[f32], m: usize, w: &Matrix<'_, f32>, out: &mut [f32], acc: bool) {
+        if !covers(a, m, w, out) {
+            return gemm_f32_body(a, m, w, out, acc);
+        }
         // SAFETY: this entry is only reachable through `Kernels::x86_avx2_unchecked`,
-        // whose caller guarantees that the CPU supports AVX2, FMA and F16C.
-        unsafe { gemm_f32_avx2(a, m, w, out, acc) }
+        // whose caller guarantees that the CPU supports AVX2, FMA and F16C; the
+        // loads are in bounds (`covers`).
+        unsafe { gemm_float_avx2(a, m, w, out, acc, |p| _mm256_loadu_ps(p), |v| v) }
     }
 
     pub(super) fn f16_entry(a: &[f32], m: usize, w: &Matrix<'_, f16>, out: &mut [f32], acc: bool) {
-        // SAFETY: as for `f32_entry`.
-        unsafe { gemm_f16_avx2(a, m, w, out, acc) }
+        if !covers(a, m, w, out) {
+            return gemm_f16_body(a, m, w, out, acc);
+        }
+        // SAFETY: as for `f32_entry`; `f16` is `repr(transparent)` over `u16`, so
+        // eight of them are one 128-bit load for `vcvtph2ps`.
+        unsafe {
+            gemm_float_avx2(
+                a,
+                m,
+                w,
+                out,
+                acc,
+                |p| _mm256_cvtph_ps(_mm_loadu_si128(p.cast())),
+                |v: f16| v.to_f32(),
+            )
+        }
     }
 
     pub(super) fn i8_entry(
@@ -290,7 +538,7 @@ mod x86 {
         out: &mut [f32],
         acc: bool,
     ) {
-        // SAFETY: as for `f32_entry`.
+        // SAFETY: as for `f32_entry`; bounds are checked inside.
         unsafe { gemm_i8_avx2(a, s, m, w, out, acc) }
     }
 }
@@ -309,6 +557,170 @@ impl Kernels {
             f32: x86::f32_entry,
             f16: x86::f16_entry,
             i8: x86::i8_entry,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Deterministic values in [-1, 1).
+    fn values(n: usize, seed: u32) -> impl Iterator<Item = f32> {
+        let mut x = seed.wrapping_mul(2_654_435_761).max(1);
+        (0..n).map(move |_| {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            (x as f32 / u32::MAX as f32) * 2.0 - 1.0
+        })
+    }
+
+    /// Every kernel set this machine supports.
+    fn kernel_sets() -> impl Iterator<Item = Kernels> {
+        let mut sets = heapless::Vec::<Kernels, 2>::new();
+        let _ = sets.push(Kernels::PORTABLE);
+        #[cfg(target_arch = "x86_64")]
+        if cfg!(target_feature = "avx2") || detect_avx2() {
+            // SAFETY: `detect_avx2` (CPUID) confirmed AVX2, FMA and F16C.
+            let _ = sets.push(unsafe { Kernels::x86_avx2_unchecked() });
+        }
+        sets.into_iter()
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    fn detect_avx2() -> bool {
+        use core::arch::x86_64::{__cpuid, __cpuid_count, _xgetbv};
+        // SAFETY: CPUID is available on every x86-64 CPU; XGETBV only when OSXSAVE is set.
+        unsafe {
+            let l1 = __cpuid(1);
+            let (fma, osxsave, avx, f16c) = (
+                l1.ecx >> 12 & 1,
+                l1.ecx >> 27 & 1,
+                l1.ecx >> 28 & 1,
+                l1.ecx >> 29 & 1,
+            );
+            if fma & osxsave & avx & f16c == 0 || _xgetbv(0) & 0b110 != 0b110 {
+                return false;
+            }
+            __cpuid_count(7, 0).ebx >> 5 & 1 == 1
+        }
+    }
+
+    /// Shapes around the block sizes (4 rows x 2 columns) and lane widths (8, 16).
+    const SHAPES: [(usize, usize, usize); 9] = [
+        (1, 1, 1),
+        (3, 1, 7),
+        (4, 2, 8),
+        (5, 3, 15),
+        (7, 5, 16),
+        (9, 4, 17),
+        (49, 24, 24),
+        (8, 33, 49),
+        (2, 7, 200),
+    ];
+
+    #[test]
+    fn int8_kernels_agree_bit_for_bit() {
+        for (m, n, k) in SHAPES {
+            let a: std::vec::Vec<i8> = values(m * k, 1).map(|v| (v * 127.0) as i8).collect();
+            let w: std::vec::Vec<i8> = values(n * k, 2).map(|v| (v * 127.0) as i8).collect();
+            let ws: std::vec::Vec<f32> = values(n, 3).map(|v| v.abs() + 0.01).collect();
+            let s: std::vec::Vec<f32> = values(m, 4).map(|v| v.abs() + 0.01).collect();
+            let mat = Matrix {
+                rows: n,
+                cols: k,
+                stride: k,
+                data: &w,
+                scales: &ws,
+            };
+            let mut reference = std::vec![0.0f32; m * n];
+            gemm_i8_body(&a, &s, m, &mat, &mut reference, false);
+            for kernels in kernel_sets() {
+                let mut out = std::vec![1.0f32; m * n];
+                (kernels.i8)(&a, &s, m, &mat, &mut out, false);
+                assert_eq!(out, reference, "{} m={m} n={n} k={k}", kernels.name);
+                (kernels.i8)(&a, &s, m, &mat, &mut out, true);
+                let doubled: std::vec::Vec<f32> = reference.iter().map(|v| v + v).collect();
+                assert_eq!(out, doubled, "{} accumulate", kernels.name);
+            }
+        }
+    }
+
+    #[test]
+    fn float_kernels_agree_within_rounding() {
+        for (m, n, k) in SHAPES {
+            let a: std::vec::Vec<f32> = values(m * k, 5).collect();
+            let w: std::vec::Vec<f32> = values(n * k, 6).collect();
+            let wh: std::vec::Vec<f16> = w.iter().map(|v| f16::from_f32(*v)).collect();
+            let mat = Matrix {
+                rows: n,
+                cols: k,
+                stride: k,
+                data: &w,
+                scales: &[],
+            };
+            let math = Matrix {
+                rows: n,
+                cols: k,
+                stride: k,
+                data: &wh,
+                scales: &[],
+            };
+            let mut exact = std::vec![0.0f64; m * n];
+            for i in 0..m {
+                for j in 0..n {
+                    exact[i * n + j] = (0..k)
+                        .map(|p| f64::from(a[i * k + p]) * f64::from(w[j * k + p]))
+                        .sum();
+                }
+            }
+            let tol = 1e-5 * k as f64;
+            for kernels in kernel_sets() {
+                let mut out = std::vec![0.0f32; m * n];
+                (kernels.f32)(&a, m, &mat, &mut out, false);
+                for (o, e) in out.iter().zip(&exact) {
+                    assert!(
+                        (f64::from(*o) - e).abs() <= tol,
+                        "{} f32 m={m} n={n} k={k}",
+                        kernels.name
+                    );
+                }
+                (kernels.f16)(&a, m, &math, &mut out, false);
+                for (o, e) in out.iter().zip(&exact) {
+                    // f16 weights carry a relative error of 2^-11 each.
+                    assert!(
+                        (f64::from(*o) - e).abs() <= 1e-3 * k as f64,
+                        "{} f16 m={m} n={n} k={k}",
+                        kernels.name
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn column_blocks_use_the_row_stride() {
+        let (m, n, k) = (5, 3, 40);
+        let a: std::vec::Vec<f32> = values(m * 16, 7).collect();
+        let w: std::vec::Vec<f32> = values(n * k, 8).collect();
+        let full = Matrix {
+            rows: n,
+            cols: k,
+            stride: k,
+            data: &w,
+            scales: &[],
+        };
+        let block = full.column_block(24, 40);
+        for kernels in kernel_sets() {
+            let mut out = std::vec![0.0f32; m * n];
+            (kernels.f32)(&a, m, &block, &mut out, false);
+            for i in 0..m {
+                for j in 0..n {
+                    let e: f32 = (0..16).map(|p| a[i * 16 + p] * w[j * k + 24 + p]).sum();
+                    assert!((out[i * n + j] - e).abs() < 1e-4, "{}", kernels.name);
+                }
+            }
         }
     }
 }

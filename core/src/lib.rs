@@ -3,6 +3,9 @@
 #![forbid(unsafe_op_in_unsafe_fn)]
 #![warn(missing_docs)]
 
+#[cfg(test)]
+extern crate std;
+
 pub mod config;
 pub mod grasp;
 pub mod maps;

@@ -1,0 +1,980 @@
+//! Bad input to the blob loader and the engine: every case comes back as its typed
+//! error (naming the tensor where there is one), never as a panic or a wrong model.
+//!
+//! Blobs are built here from [`tensor_specs`] with deterministic values for the
+//! tiny `embed_dim = 8` family member, and re-encoded from their parts
+//! ([`Parts::encode`]) so that a single table entry or header field can be made
+//! wrong while everything else, the checksum included, stays right.
+//!
+//! The fuzz seeds in `fuzz/corpus/blob_load` come from [`fuzz_seeds`]; regenerate
+//! them with
+//! `TFGRASP_WRITE_SEEDS=1 cargo test -p tfgrasp-core --test blob_errors committed_fuzz_seeds`.
+
+use std::path::PathBuf;
+
+use tfgrasp_core::blob::{
+    encoded_len, write_blob, BlobError, DType, Header, Precision, TensorData, TensorEntry,
+    BASE_ALIGN, DATA_ALIGN, FORMAT_VERSION, MAGIC, MAX_HEADER_LEN,
+};
+use tfgrasp_core::config::{ConfigError, ModelConfig, MAP_PIXELS};
+use tfgrasp_core::network::{tensor_specs, BlockPart, Module, Param, TensorName};
+use tfgrasp_core::points::{Stage, POINT_COUNT};
+use tfgrasp_core::postprocess::PostParams;
+use tfgrasp_core::preprocess::{Crop, DepthFrame, PreprocessError, RgbFrame};
+use tfgrasp_core::{Engine, EngineError, Model};
+
+const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
+
+/// The smallest valid depth model.
+const TINY: ModelConfig = ModelConfig::new(1, 8);
+
+// ---------------------------------------------------------------------------
+// Building and re-encoding blobs
+// ---------------------------------------------------------------------------
+
+/// Bytes in 16-byte aligned memory (a blob must start at a [`BASE_ALIGN`] address).
+struct AlignedBytes {
+    words: Vec<u128>,
+    len: usize,
+}
+
+impl AlignedBytes {
+    fn zeroed(len: usize) -> Self {
+        Self {
+            words: vec![0; len.div_ceil(16)],
+            len,
+        }
+    }
+
+    fn from_slice(bytes: &[u8]) -> Self {
+        let mut out = Self::zeroed(bytes.len());
+        out.bytes_mut().copy_from_slice(bytes);
+        out
+    }
+
+    fn bytes(&self) -> &[u8] {
+        &bytemuck::cast_slice(&self.words)[..self.len]
+    }
+
+    fn bytes_mut(&mut self) -> &mut [u8] {
+        &mut bytemuck::cast_slice_mut(&mut self.words)[..self.len]
+    }
+
+    /// Rewrites the trailing CRC-32 to match the rest.
+    fn reseal(&mut self) {
+        let body = self.len - 4;
+        let crc = CRC32.checksum(&self.bytes()[..body]);
+        self.bytes_mut()[body..].copy_from_slice(&crc.to_le_bytes());
+    }
+}
+
+/// A blob taken apart: header, table and data section (offsets relative to it).
+#[derive(Clone)]
+struct Parts {
+    header: Header,
+    entries: Vec<TensorEntry>,
+    names: Vec<TensorName>,
+    data: Vec<u8>,
+}
+
+/// A deterministic xorshift stream in `[-0.5, 0.5)`.
+struct Values(u32);
+
+impl Values {
+    fn next(&mut self) -> f32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 17;
+        self.0 ^= self.0 << 5;
+        (self.0 as f32 / u32::MAX as f32) - 0.5
+    }
+}
+
+fn align_up(x: usize) -> usize {
+    x.div_ceil(DATA_ALIGN) * DATA_ALIGN
+}
+
+impl Parts {
+    /// A valid blob of `cfg` at `precision` with small deterministic weights.
+    fn new(cfg: ModelConfig, precision: Precision) -> Self {
+        let mut specs = Vec::new();
+        tensor_specs(&cfg, precision, |s| specs.push(s));
+        let mut values = Values(0x2545_f491);
+        let mut parts = Self {
+            header: Header {
+                config: cfg,
+                precision,
+                activation_scales: match precision {
+                    Precision::Int8 => heapless::Vec::from_slice(&[0.05; POINT_COUNT]).unwrap(),
+                    Precision::F32 | Precision::F16 => heapless::Vec::new(),
+                },
+                tensor_count: specs.len() as u32,
+            },
+            entries: Vec::new(),
+            names: Vec::new(),
+            data: Vec::new(),
+        };
+        for spec in &specs {
+            let n = spec.shape[0] * spec.shape[1];
+            let spread = 1.0 / (spec.shape[1] as f32).sqrt();
+            let bytes: Vec<u8> = match spec.dtype {
+                DType::F32 => (0..n)
+                    .flat_map(|_| {
+                        let v = match spec.name.param {
+                            // Positive per-row int8 scales.
+                            Param::Scales => 0.01 * (1.0 + values.next()),
+                            _ => values.next() * spread,
+                        };
+                        v.to_le_bytes()
+                    })
+                    .collect(),
+                DType::F16 => (0..n)
+                    .flat_map(|_| half::f16::from_f32(values.next() * spread).to_le_bytes())
+                    .collect(),
+                DType::I8 => (0..n)
+                    .map(|_| (values.next() * 250.0) as i8 as u8)
+                    .collect(),
+            };
+            parts.push(
+                spec.name,
+                spec.dtype,
+                [spec.shape[0] as u32, spec.shape[1] as u32],
+                &bytes,
+            );
+        }
+        parts
+    }
+
+    /// Appends a tensor at the next aligned offset of the data section.
+    fn push(&mut self, name: TensorName, dtype: DType, shape: [u32; 2], bytes: &[u8]) {
+        let offset = align_up(self.data.len());
+        self.data.resize(offset, 0);
+        self.data.extend_from_slice(bytes);
+        self.entries.push(TensorEntry {
+            dtype,
+            shape,
+            offset: offset as u32,
+            len: bytes.len() as u32,
+        });
+        self.names.push(name);
+    }
+
+    /// Index of the tensor called `name`.
+    fn index(&self, name: TensorName) -> usize {
+        self.names.iter().position(|n| *n == name).unwrap()
+    }
+
+    /// The data bytes of tensor `i`.
+    fn tensor_bytes_mut(&mut self, i: usize) -> &mut [u8] {
+        let e = self.entries[i];
+        &mut self.data[e.offset as usize..][..e.len as usize]
+    }
+
+    /// Encodes as the format describes (see `core/src/blob.rs`), with a correct
+    /// checksum, whatever the header and table say.
+    fn encode(&self) -> AlignedBytes {
+        let mut table = vec![0u8; 64 * 1024 + 64 * self.entries.len()];
+        let mut pos = postcard::to_slice(&self.header, &mut table).unwrap().len();
+        for e in &self.entries {
+            pos += postcard::to_slice(e, &mut table[pos..]).unwrap().len();
+        }
+        table.truncate(pos);
+        let data_start = align_up(12 + table.len());
+        let mut out = AlignedBytes::zeroed(data_start + self.data.len() + 4);
+        let b = out.bytes_mut();
+        b[0..4].copy_from_slice(&MAGIC);
+        b[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+        b[8..12].copy_from_slice(&(table.len() as u32).to_le_bytes());
+        b[12..12 + table.len()].copy_from_slice(&table);
+        b[data_start..data_start + self.data.len()].copy_from_slice(&self.data);
+        out.reseal();
+        out
+    }
+
+    /// Bytes of the preamble, header and table (where the data section starts, unaligned).
+    fn header_end(&self) -> usize {
+        let bytes = self.encode();
+        12 + u32::from_le_bytes(bytes.bytes()[8..12].try_into().unwrap()) as usize
+    }
+}
+
+/// The same blob through the crate's own writer.
+fn write_with_crate(parts: &Parts) -> AlignedBytes {
+    let tensors: Vec<([u32; 2], TensorData<'_>)> = parts
+        .entries
+        .iter()
+        .map(|e| {
+            let bytes = &parts.data[e.offset as usize..][..e.len as usize];
+            let data = match e.dtype {
+                DType::F32 => TensorData::F32(bytemuck::cast_slice(bytes)),
+                DType::F16 => TensorData::F16(bytemuck::cast_slice(bytes)),
+                DType::I8 => TensorData::I8(bytemuck::cast_slice(bytes)),
+            };
+            (e.shape, data)
+        })
+        .collect();
+    let len = encoded_len(&parts.header, &tensors).unwrap();
+    let mut out = AlignedBytes::zeroed(len);
+    assert_eq!(
+        write_blob(&parts.header, &tensors, out.bytes_mut()),
+        Ok(len)
+    );
+    out
+}
+
+fn load(bytes: &AlignedBytes) -> Result<Model<'_>, BlobError> {
+    Model::from_bytes(bytes.bytes())
+}
+
+/// Loads `parts` re-encoded and returns the error, which must name itself in its message.
+fn load_err(parts: &Parts) -> BlobError {
+    let bytes = parts.encode();
+    let err = load(&bytes).map(|_| ()).unwrap_err();
+    assert!(!err.to_string().is_empty());
+    err
+}
+
+fn block(stage: u8, block: u8, part: BlockPart, param: Param) -> TensorName {
+    TensorName {
+        module: Module::Block {
+            stage: Stage::Encoder(stage),
+            block,
+            part,
+        },
+        param,
+    }
+}
+
+fn weight(module: Module) -> TensorName {
+    TensorName {
+        module,
+        param: Param::Weight,
+    }
+}
+
+/// A tensor in the middle of the table, addressed by name in the messages.
+fn qkv0() -> TensorName {
+    block(0, 0, BlockPart::Qkv, Param::Weight)
+}
+
+// ---------------------------------------------------------------------------
+// The helpers themselves
+// ---------------------------------------------------------------------------
+
+#[test]
+fn helper_encodes_as_the_crate_writer_and_loads() {
+    for precision in [Precision::F32, Precision::F16, Precision::Int8] {
+        let parts = Parts::new(TINY, precision);
+        let ours = parts.encode();
+        assert_eq!(
+            ours.bytes(),
+            write_with_crate(&parts).bytes(),
+            "{precision:?}"
+        );
+        let model = load(&ours).unwrap();
+        assert_eq!(*model.config(), TINY);
+        assert_eq!(model.precision(), precision);
+    }
+    for cfg in [ModelConfig::new(3, 8), ModelConfig::new(4, 8)] {
+        load(&Parts::new(cfg, Precision::F32).encode()).unwrap();
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Container: length, magic, version, checksum, alignment, header
+// ---------------------------------------------------------------------------
+
+#[test]
+fn truncated_blobs() {
+    let parts = Parts::new(TINY, Precision::F32);
+    let full = parts.encode();
+    let header_end = parts.header_end();
+    // Too short for the preamble and checksum, or for the header the preamble announces.
+    let short = [0, 1, 4, 11, 12, 15, 16, 20, header_end - 1, header_end + 3];
+    for cut in short {
+        let bytes = AlignedBytes::from_slice(&full.bytes()[..cut]);
+        assert_eq!(
+            load(&bytes).unwrap_err(),
+            BlobError::Truncated,
+            "cut at {cut}"
+        );
+    }
+    // Past the header, the last four bytes of what is left are taken as the checksum.
+    for cut in [header_end + 4, header_end + 100, full.len / 2, full.len - 1] {
+        let bytes = AlignedBytes::from_slice(&full.bytes()[..cut]);
+        assert_eq!(
+            load(&bytes).unwrap_err(),
+            BlobError::ChecksumMismatch,
+            "cut at {cut}"
+        );
+    }
+}
+
+#[test]
+fn truncated_and_resealed_blobs_name_the_tensor_cut_off() {
+    let parts = Parts::new(TINY, Precision::F32);
+    let full = parts.encode();
+    let data_start = full.len - 4 - parts.data.len();
+    for k in [0, 1, parts.entries.len() / 2, parts.entries.len() - 1] {
+        let e = parts.entries[k];
+        // Cut one byte before the end of tensor k's data, then fix up the checksum.
+        let cut = data_start + (e.offset + e.len) as usize - 1;
+        let mut bytes = AlignedBytes::from_slice(&full.bytes()[..cut + 4]);
+        bytes.reseal();
+        let err = load(&bytes).unwrap_err();
+        assert_eq!(err, BlobError::TensorBounds(parts.names[k]));
+        assert!(
+            err.to_string().contains(&parts.names[k].to_string()),
+            "{err}"
+        );
+    }
+}
+
+#[test]
+fn wrong_magic() {
+    let good = Parts::new(TINY, Precision::F32).encode();
+    for magic in [*b"TFG1", *b"tfg\0", *b"\0\0\0\0", *b"PK\x03\x04"] {
+        let mut bytes = AlignedBytes::from_slice(good.bytes());
+        bytes.bytes_mut()[..4].copy_from_slice(&magic);
+        assert_eq!(load(&bytes).unwrap_err(), BlobError::BadMagic);
+        // The magic is checked before the checksum: resealing changes nothing.
+        bytes.reseal();
+        let err = load(&bytes).unwrap_err();
+        assert_eq!(err, BlobError::BadMagic);
+        assert!(err.to_string().contains("magic"));
+    }
+}
+
+#[test]
+fn unknown_version() {
+    let good = Parts::new(TINY, Precision::F32).encode();
+    for version in [0u16, 2, 0x0100, u16::MAX] {
+        let mut bytes = AlignedBytes::from_slice(good.bytes());
+        bytes.bytes_mut()[4..6].copy_from_slice(&version.to_le_bytes());
+        bytes.reseal();
+        let err = load(&bytes).unwrap_err();
+        assert_eq!(err, BlobError::UnsupportedVersion(version));
+        assert!(err.to_string().contains(&version.to_string()), "{err}");
+    }
+}
+
+#[test]
+fn checksum_mismatch() {
+    let good = Parts::new(TINY, Precision::F32).encode();
+    let len = good.len;
+    // A byte of the data, of the header, of the padding-free tail, of the checksum itself.
+    for at in [len / 2, len - 5, 13, 6, len - 1] {
+        for flip in [0x01u8, 0x80, 0xff] {
+            let mut bytes = AlignedBytes::from_slice(good.bytes());
+            bytes.bytes_mut()[at] ^= flip;
+            let err = load(&bytes).unwrap_err();
+            assert_eq!(err, BlobError::ChecksumMismatch, "byte {at} ^ {flip:#x}");
+            assert!(err.to_string().contains("checksum"));
+        }
+    }
+}
+
+#[test]
+fn misaligned_blob_address() {
+    let good = Parts::new(TINY, Precision::F32).encode();
+    let mut shifted = AlignedBytes::zeroed(good.len + BASE_ALIGN);
+    for shift in [1, 2, 4, 8, 15] {
+        shifted.bytes_mut()[shift..shift + good.len].copy_from_slice(good.bytes());
+        let err = Model::from_bytes(&shifted.bytes()[shift..shift + good.len]).unwrap_err();
+        assert_eq!(err, BlobError::MisalignedBlob, "shift {shift}");
+        assert!(err.to_string().contains("aligned"));
+    }
+    // A multiple of BASE_ALIGN is fine.
+    shifted.bytes_mut()[BASE_ALIGN..].copy_from_slice(good.bytes());
+    Model::from_bytes(&shifted.bytes()[BASE_ALIGN..]).unwrap();
+}
+
+#[test]
+fn malformed_header() {
+    let parts = Parts::new(TINY, Precision::F32);
+    let good = parts.encode();
+    // An absurd header length is rejected before anything is read.
+    let mut bytes = AlignedBytes::from_slice(good.bytes());
+    bytes.bytes_mut()[8..12].copy_from_slice(&(MAX_HEADER_LEN as u32 + 1).to_le_bytes());
+    assert_eq!(load(&bytes).unwrap_err(), BlobError::MalformedHeader);
+    // Header bytes that do not decode (an out-of-range enum tag for the precision).
+    let mut bytes = AlignedBytes::from_slice(good.bytes());
+    let b = bytes.bytes_mut();
+    b[12..12 + 40].fill(0xff);
+    bytes.reseal();
+    assert_eq!(load(&bytes).unwrap_err(), BlobError::MalformedHeader);
+    // A header length that stops in the middle of the table.
+    let mut bytes = AlignedBytes::from_slice(good.bytes());
+    let short = (parts.header_end() - 12 - 3) as u32;
+    bytes.bytes_mut()[8..12].copy_from_slice(&short.to_le_bytes());
+    bytes.reseal();
+    let err = load(&bytes).unwrap_err();
+    assert_eq!(err, BlobError::MalformedHeader);
+    assert!(!err.to_string().is_empty());
+}
+
+// ---------------------------------------------------------------------------
+// Header contents: configuration, activation scales
+// ---------------------------------------------------------------------------
+
+#[test]
+fn invalid_config() {
+    let cases: [(fn(&mut ModelConfig), ConfigError); 5] = [
+        (|c| c.in_chans = 2, ConfigError::InputChannels(2)),
+        (|c| c.in_chans = 0, ConfigError::InputChannels(0)),
+        (|c| c.embed_dim = 12, ConfigError::EmbedDim(12)),
+        (
+            |c| c.depths = [2, 2, 6, 2],
+            ConfigError::Architecture("depths"),
+        ),
+        (
+            |c| c.layernorm_eps = f32::NAN,
+            ConfigError::Architecture("layernorm_eps"),
+        ),
+    ];
+    for (edit, expected) in cases {
+        let mut parts = Parts::new(TINY, Precision::F32);
+        edit(&mut parts.header.config);
+        let err = load_err(&parts);
+        assert_eq!(err, BlobError::Config(expected));
+        assert!(err.to_string().contains("configuration"), "{err}");
+    }
+}
+
+#[test]
+fn wrong_number_of_activation_scales() {
+    // int8 needs one scale per activation point.
+    let mut parts = Parts::new(TINY, Precision::Int8);
+    parts.header.activation_scales.pop();
+    let err = load_err(&parts);
+    assert_eq!(
+        err,
+        BlobError::ActivationScales {
+            expected: POINT_COUNT as u16,
+            found: POINT_COUNT as u16 - 1
+        }
+    );
+    assert!(
+        err.to_string().contains(&(POINT_COUNT - 1).to_string()),
+        "{err}"
+    );
+    parts.header.activation_scales.clear();
+    assert_eq!(
+        load_err(&parts),
+        BlobError::ActivationScales {
+            expected: POINT_COUNT as u16,
+            found: 0
+        }
+    );
+    // Float blobs have none.
+    let mut parts = Parts::new(TINY, Precision::F32);
+    parts.header.activation_scales.push(0.1).unwrap();
+    assert_eq!(
+        load_err(&parts),
+        BlobError::ActivationScales {
+            expected: 0,
+            found: 1
+        }
+    );
+}
+
+#[test]
+fn bad_activation_scale() {
+    for (at, bad) in [
+        (0, 0.0),
+        (3, -1.0),
+        (7, f32::NAN),
+        (POINT_COUNT - 1, f32::INFINITY),
+    ] {
+        let mut parts = Parts::new(TINY, Precision::Int8);
+        parts.header.activation_scales[at] = bad;
+        assert_eq!(load_err(&parts), BlobError::BadScale(at as u16), "{bad}");
+    }
+}
+
+// ---------------------------------------------------------------------------
+// The tensor table
+// ---------------------------------------------------------------------------
+
+#[test]
+fn tensor_out_of_range() {
+    let base = Parts::new(TINY, Precision::F32);
+    let k = base.index(qkv0());
+    let data_len = align_up(base.data.len()) as u32;
+    for offset in [data_len, data_len + 64, u32::MAX - 63] {
+        let mut parts = base.clone();
+        parts.entries[k].offset = offset;
+        let err = load_err(&parts);
+        assert_eq!(err, BlobError::TensorBounds(qkv0()), "offset {offset}");
+        assert!(
+            err.to_string()
+                .contains("layers.0.blocks.0.attn.qkv.weight"),
+            "{err}"
+        );
+    }
+    // The last tensor runs past the end of the data section.
+    let mut parts = base.clone();
+    let last = parts.entries.len() - 1;
+    parts.entries[last].offset += 64;
+    assert_eq!(load_err(&parts), BlobError::TensorBounds(parts.names[last]));
+}
+
+#[test]
+fn tensor_overlapping_its_predecessor() {
+    let base = Parts::new(TINY, Precision::F32);
+    let k = base.index(qkv0());
+    for offset in [base.entries[k - 1].offset, 0] {
+        let mut parts = base.clone();
+        parts.entries[k].offset = offset;
+        assert_eq!(load_err(&parts), BlobError::TensorBounds(qkv0()));
+    }
+    // Starting where the previous one starts, even for the second tensor.
+    let mut parts = base.clone();
+    parts.entries[1].offset = parts.entries[0].offset;
+    assert_eq!(load_err(&parts), BlobError::TensorBounds(parts.names[1]));
+}
+
+#[test]
+fn tensor_misaligned() {
+    let base = Parts::new(TINY, Precision::F32);
+    let k = base.index(qkv0());
+    for delta in [4, 16, 32, DATA_ALIGN as u32 - 4] {
+        let mut parts = base.clone();
+        parts.entries[k].offset += delta;
+        assert_eq!(
+            load_err(&parts),
+            BlobError::TensorBounds(qkv0()),
+            "+{delta}"
+        );
+    }
+}
+
+#[test]
+fn tensor_length_not_matching_its_shape() {
+    let base = Parts::new(TINY, Precision::F32);
+    let k = base.index(qkv0());
+    for len in [
+        0,
+        base.entries[k].len - 4,
+        base.entries[k].len - 1,
+        base.entries[k].len + 4,
+    ] {
+        let mut parts = base.clone();
+        parts.entries[k].len = len;
+        assert_eq!(
+            load_err(&parts),
+            BlobError::TensorBounds(qkv0()),
+            "len {len}"
+        );
+    }
+}
+
+#[test]
+fn tensor_shape_contradicting_the_config() {
+    let base = Parts::new(TINY, Precision::F32);
+    let k = base.index(qkv0());
+    // qkv is [3C, C] = [24, 8]; the same bytes read as [8, 24] or [192, 1].
+    for found in [[8, 24], [192, 1], [1, 192], [12, 16]] {
+        let mut parts = base.clone();
+        parts.entries[k].shape = found;
+        let err = load_err(&parts);
+        assert_eq!(
+            err,
+            BlobError::TensorShape {
+                name: qkv0(),
+                expected: [24, 8],
+                found
+            }
+        );
+        let msg = err.to_string();
+        assert!(msg.contains("layers.0.blocks.0.attn.qkv.weight"), "{msg}");
+    }
+    // A blob written for embed 16 read with an embed-8 header.
+    let mut parts = Parts::new(ModelConfig::new(1, 16), Precision::F32);
+    parts.header.config.embed_dim = 8;
+    assert_eq!(
+        load_err(&parts),
+        BlobError::TensorShape {
+            name: weight(Module::PatchEmbed),
+            expected: [8, 16],
+            found: [16, 16]
+        }
+    );
+}
+
+#[test]
+fn wrong_dtype() {
+    let base = Parts::new(TINY, Precision::F32);
+    let k = base.index(qkv0());
+    for (dtype, size) in [(DType::I8, 1), (DType::F16, 2)] {
+        let mut parts = base.clone();
+        parts.entries[k].dtype = dtype;
+        parts.entries[k].len = 24 * 8 * size;
+        let err = load_err(&parts);
+        assert_eq!(
+            err,
+            BlobError::TensorDType {
+                name: qkv0(),
+                expected: DType::F32,
+                found: dtype
+            }
+        );
+        assert!(err
+            .to_string()
+            .contains("layers.0.blocks.0.attn.qkv.weight"));
+    }
+    // An int8 blob whose weight is stored as f32.
+    let base = Parts::new(TINY, Precision::Int8);
+    let k = base.index(qkv0());
+    let mut parts = base.clone();
+    parts.entries[k].dtype = DType::F32;
+    parts.entries[k].shape = [12, 4];
+    assert_eq!(
+        load_err(&parts),
+        BlobError::TensorDType {
+            name: qkv0(),
+            expected: DType::I8,
+            found: DType::F32
+        }
+    );
+}
+
+#[test]
+fn missing_tensors() {
+    let base = Parts::new(TINY, Precision::F32);
+    for keep in [0, 1, base.entries.len() / 2, base.entries.len() - 1] {
+        let mut parts = base.clone();
+        parts.entries.truncate(keep);
+        parts.header.tensor_count = keep as u32;
+        let err = load_err(&parts);
+        assert_eq!(
+            err,
+            BlobError::MissingTensor(base.names[keep]),
+            "keep {keep}"
+        );
+        assert!(err.to_string().contains(&base.names[keep].to_string()));
+    }
+    // The table says more than it holds: the missing record does not decode.
+    let mut parts = base.clone();
+    parts.entries.pop();
+    assert_eq!(load_err(&parts), BlobError::MalformedHeader);
+}
+
+#[test]
+fn trailing_tensors() {
+    let base = Parts::new(TINY, Precision::F32);
+    for extra in [1u32, 3] {
+        let mut parts = base.clone();
+        for _ in 0..extra {
+            parts.push(weight(Module::Heads), DType::F32, [2, 1], &[0u8; 8]);
+        }
+        parts.header.tensor_count += extra;
+        let err = load_err(&parts);
+        assert_eq!(err, BlobError::TrailingTensors(extra));
+        assert!(err.to_string().contains(&extra.to_string()));
+    }
+}
+
+#[test]
+fn non_finite_weights() {
+    let base = Parts::new(TINY, Precision::F32);
+    for name in [weight(Module::PatchEmbed), qkv0(), weight(Module::Heads)] {
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            let mut parts = base.clone();
+            let k = parts.index(name);
+            let t = parts.tensor_bytes_mut(k);
+            let at = t.len() / 8 * 4;
+            t[at..at + 4].copy_from_slice(&bad.to_le_bytes());
+            let err = load_err(&parts);
+            assert_eq!(err, BlobError::NonFiniteWeight(name), "{name} {bad}");
+            assert!(err.to_string().contains(&name.to_string()));
+        }
+    }
+    // f16 weights.
+    let mut parts = Parts::new(TINY, Precision::F16);
+    let k = parts.index(qkv0());
+    parts.tensor_bytes_mut(k)[..2].copy_from_slice(&half::f16::NAN.to_le_bytes());
+    assert_eq!(load_err(&parts), BlobError::NonFiniteWeight(qkv0()));
+    // int8 per-row scales must be positive (and finite).
+    let scales = TensorName {
+        param: Param::Scales,
+        ..qkv0()
+    };
+    for bad in [0.0f32, -0.5, f32::NAN] {
+        let mut parts = Parts::new(TINY, Precision::Int8);
+        let k = parts.index(scales);
+        parts.tensor_bytes_mut(k)[4..8].copy_from_slice(&bad.to_le_bytes());
+        let err = load_err(&parts);
+        assert_eq!(err, BlobError::NonFiniteWeight(scales), "{bad}");
+        assert!(err.to_string().contains("weight_scales"), "{err}");
+    }
+}
+
+// ---------------------------------------------------------------------------
+// The engine
+// ---------------------------------------------------------------------------
+
+/// An aligned arena of `len` bytes starting `skew` bytes past a 16-byte boundary.
+fn arena(words: &mut Vec<u128>, len: usize, skew: usize) -> &mut [u8] {
+    *words = vec![0; (len + skew).div_ceil(16)];
+    &mut bytemuck::cast_slice_mut(words)[skew..skew + len]
+}
+
+/// A deterministic normalised input.
+fn input(chans: usize) -> Vec<f32> {
+    let mut v = Values(0x1234_5678);
+    (0..chans * MAP_PIXELS).map(|_| 2.0 * v.next()).collect()
+}
+
+#[test]
+fn arena_too_small() {
+    let bytes = Parts::new(TINY, Precision::F32).encode();
+    let model = load(&bytes).unwrap();
+    let plan = model.plan();
+    let needed = plan.arena_bytes();
+    let mut words = Vec::new();
+    for (len, skew) in [
+        (0, 0),
+        (1, 0),
+        (plan.working_bytes() - 1, 0),
+        (needed - 1, 1),
+    ] {
+        let err = Engine::new(&model, arena(&mut words, len, skew))
+            .map(|_| ())
+            .unwrap_err();
+        assert_eq!(err, EngineError::ArenaTooSmall { needed, found: len });
+        assert!(err.to_string().contains(&needed.to_string()), "{err}");
+    }
+    // arena_bytes is enough at any alignment; working_bytes at an aligned start.
+    Engine::new(&model, arena(&mut words, plan.working_bytes(), 0)).unwrap();
+}
+
+#[test]
+fn engine_call_order_and_input_errors() {
+    let bytes = Parts::new(TINY, Precision::F32).encode();
+    let model = load(&bytes).unwrap();
+    let mut words = Vec::new();
+    let mut engine = Engine::new(&model, arena(&mut words, model.plan().arena_bytes(), 3)).unwrap();
+    let params = PostParams::default();
+    let mut errors = Vec::new();
+
+    assert_eq!(engine.infer(), Err(EngineError::InputIncomplete));
+    assert_eq!(engine.detect::<4>(&params), Err(EngineError::NoOutput));
+    assert_eq!(
+        engine.map_value(tfgrasp_core::Plane::Quality, 0),
+        Err(EngineError::NoOutput)
+    );
+    errors.extend([EngineError::InputIncomplete, EngineError::NoOutput]);
+
+    for found in [0, MAP_PIXELS - 1, MAP_PIXELS + 1, 4 * MAP_PIXELS] {
+        let err = engine.set_input(&vec![0.0; found]).unwrap_err();
+        assert_eq!(
+            err,
+            EngineError::InputLength {
+                expected: MAP_PIXELS,
+                found
+            }
+        );
+        errors.push(err);
+    }
+    for bad in [f32::NAN, f32::INFINITY] {
+        let mut x = input(1);
+        x[MAP_PIXELS / 3] = bad;
+        assert_eq!(engine.set_input(&x), Err(EngineError::NonFiniteInput));
+    }
+    errors.push(EngineError::NonFiniteInput);
+    // Rejected inputs leave the engine without input.
+    assert_eq!(engine.infer(), Err(EngineError::InputIncomplete));
+
+    let nan = vec![f32::NAN; 224 * 224];
+    let frame = DepthFrame::Metres {
+        data: &nan,
+        width: 224,
+        height: 224,
+    };
+    let crop = Crop { top: 0, left: 0 };
+    let err = engine.prepare_depth(&frame, crop).unwrap_err();
+    assert_eq!(err, EngineError::Preprocess(PreprocessError::NoValidDepth));
+    errors.push(err);
+    assert_eq!(engine.infer(), Err(EngineError::InputIncomplete));
+
+    let rgb = vec![128u8; 3 * 224 * 224];
+    let rgb = RgbFrame {
+        data: &rgb,
+        width: 224,
+        height: 224,
+    };
+    let err = engine.prepare_rgb(&rgb, crop).unwrap_err();
+    assert_eq!(err, EngineError::WrongChannels { model: 1 });
+    errors.push(err);
+
+    // A good input, then a good run; a bad post-processing parameter is typed too.
+    engine.set_input(&input(1)).unwrap();
+    assert_eq!(engine.detect::<4>(&params), Err(EngineError::NoOutput));
+    engine.infer().unwrap();
+    let bad = PostParams {
+        quality_sigma: f32::NAN,
+        ..params
+    };
+    let err = engine.detect::<4>(&bad).unwrap_err();
+    assert!(matches!(err, EngineError::Postprocess(_)), "{err:?}");
+    errors.push(err);
+    engine.detect::<4>(&params).unwrap();
+    // A new input invalidates the output.
+    engine.set_input(&input(1)).unwrap();
+    assert_eq!(engine.detect::<4>(&params), Err(EngineError::NoOutput));
+
+    for err in errors {
+        assert!(!err.to_string().is_empty(), "{err:?}");
+    }
+}
+
+#[test]
+fn channel_mismatch_with_rgb_and_rgbd_models() {
+    let crop = Crop { top: 0, left: 0 };
+    let depth = vec![0.5f32; 224 * 224];
+    let depth = DepthFrame::Metres {
+        data: &depth,
+        width: 224,
+        height: 224,
+    };
+    let mut words = Vec::new();
+
+    let bytes = Parts::new(ModelConfig::new(3, 8), Precision::F32).encode();
+    let model = load(&bytes).unwrap();
+    let mut engine = Engine::new(&model, arena(&mut words, model.plan().arena_bytes(), 0)).unwrap();
+    let err = engine.prepare_depth(&depth, crop).unwrap_err();
+    assert_eq!(err, EngineError::WrongChannels { model: 3 });
+    assert!(err.to_string().contains("RGB"));
+    assert_eq!(
+        engine.set_input(&input(1)),
+        Err(EngineError::InputLength {
+            expected: 3 * MAP_PIXELS,
+            found: MAP_PIXELS
+        })
+    );
+
+    // RGB-D with only the depth channel prepared.
+    let bytes = Parts::new(ModelConfig::new(4, 8), Precision::F32).encode();
+    let model = load(&bytes).unwrap();
+    let mut engine = Engine::new(&model, arena(&mut words, model.plan().arena_bytes(), 0)).unwrap();
+    engine.prepare_depth(&depth, crop).unwrap();
+    assert_eq!(engine.infer(), Err(EngineError::InputIncomplete));
+}
+
+#[test]
+fn exact_arena_at_every_misalignment() {
+    for precision in [Precision::F32, Precision::Int8] {
+        let bytes = Parts::new(TINY, precision).encode();
+        let model = load(&bytes).unwrap();
+        let needed = model.plan().arena_bytes();
+        let x = input(1);
+        let pixels = [0, 1, 224 * 112 + 112, MAP_PIXELS - 1];
+        let mut reference: Option<Vec<u32>> = None;
+        let mut words = Vec::new();
+        for skew in 0..16 {
+            let mut engine = Engine::new(&model, arena(&mut words, needed, skew))
+                .unwrap_or_else(|e| panic!("{precision:?} skew {skew}: {e}"));
+            engine.set_input(&x).unwrap();
+            engine.infer().unwrap();
+            let values: Vec<u32> = pixels
+                .iter()
+                .flat_map(|&p| {
+                    use tfgrasp_core::Plane::*;
+                    [Quality, Angle, Width]
+                        .map(|plane| engine.map_value(plane, p).unwrap().to_bits())
+                })
+                .collect();
+            // Where the arena starts does not change a bit of the output.
+            match &reference {
+                None => reference = Some(values),
+                Some(r) => assert_eq!(r, &values, "{precision:?} skew {skew}"),
+            }
+            engine.detect::<8>(&PostParams::default()).unwrap();
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Fuzz seeds
+// ---------------------------------------------------------------------------
+
+/// Largest seed worth committing.
+const MAX_SEED: usize = 200 * 1024;
+
+/// The `fuzz/corpus/blob_load` seeds: name, bytes, and what loading them gives.
+fn fuzz_seeds() -> Vec<(&'static str, Vec<u8>, Result<(), BlobError>)> {
+    let mut seeds = Vec::new();
+    let mut add = |name, bytes: &AlignedBytes| {
+        let result = load(bytes).map(|_| ());
+        seeds.push((name, bytes.bytes().to_vec(), result));
+    };
+    let int8 = Parts::new(TINY, Precision::Int8);
+    let full = int8.encode();
+    if full.len <= MAX_SEED {
+        add("seed-valid-int8-embed8", &full);
+    }
+    for (name, precision) in [
+        ("seed-header-f32-embed8", Precision::F32),
+        ("seed-header-f16-embed8", Precision::F16),
+        ("seed-header-int8-embed8", Precision::Int8),
+    ] {
+        // Preamble, header and table, no data; resealed, so it parses up to the first tensor.
+        let parts = Parts::new(TINY, precision);
+        let end = align_up(parts.header_end());
+        let mut bytes = AlignedBytes::from_slice(&parts.encode().bytes()[..end + 4]);
+        bytes.reseal();
+        add(name, &bytes);
+    }
+    // The first few tensors only: header, table, and the data of the patch embedding.
+    let parts = Parts::new(TINY, Precision::F32);
+    let mut prefix = parts.clone();
+    let keep = 6;
+    prefix.entries.truncate(keep);
+    prefix.header.tensor_count = keep as u32;
+    let end = (prefix.entries[keep - 1].offset + prefix.entries[keep - 1].len) as usize;
+    prefix.data.truncate(end);
+    add("seed-prefix-f32-embed8", &prefix.encode());
+    // Preamble and checksum only.
+    let mut tiny = AlignedBytes::from_slice(&full.bytes()[..16]);
+    tiny.bytes_mut()[8..12].fill(0);
+    tiny.reseal();
+    add("seed-empty-header", &tiny);
+    seeds
+}
+
+fn seed_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus/blob_load")
+}
+
+/// The committed seeds are what [`fuzz_seeds`] makes (set `TFGRASP_WRITE_SEEDS=1` to
+/// rewrite them), stay small, and load as expected.
+#[test]
+fn committed_fuzz_seeds() {
+    let seeds = fuzz_seeds();
+    let dir = seed_dir();
+    let write = std::env::var_os("TFGRASP_WRITE_SEEDS").is_some();
+    if write {
+        std::fs::create_dir_all(&dir).unwrap();
+    }
+    for (name, bytes, result) in &seeds {
+        assert!(bytes.len() <= MAX_SEED, "{name}: {} bytes", bytes.len());
+        let expected_ok = name.starts_with("seed-valid");
+        assert_eq!(result.is_ok(), expected_ok, "{name}: {result:?}");
+        let path = dir.join(name);
+        if write {
+            std::fs::write(&path, bytes).unwrap();
+        } else if dir.is_dir() {
+            let committed = std::fs::read(&path).unwrap_or_else(|e| {
+                panic!(
+                    "{}: {e}; regenerate with TFGRASP_WRITE_SEEDS=1",
+                    path.display()
+                )
+            });
+            assert!(
+                committed == *bytes,
+                "{} is stale; regenerate with TFGRASP_WRITE_SEEDS=1",
+                path.display()
+            );
+        }
+    }
+}
