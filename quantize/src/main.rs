@@ -222,8 +222,9 @@ fn precision_name(p: Precision) -> &'static str {
     }
 }
 
+/// Whole KiB, rounded to nearest.
 fn kib(bytes: usize) -> usize {
-    bytes.div_ceil(1024)
+    (bytes + 512) / 1024
 }
 
 fn convert(args: &ConvertArgs) -> Result<()> {
@@ -331,14 +332,18 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
     })
 }
 
-fn describe(path: &Path, m: &LoadedModel) -> String {
-    let kind = match m.source {
+fn source_name(m: &LoadedModel) -> &'static str {
+    match m.source {
         ModelSource::Checkpoint => "checkpoint",
         ModelSource::Blob => "blob",
-    };
+    }
+}
+
+fn describe(path: &Path, m: &LoadedModel) -> String {
     format!(
-        "{} ({kind}, {}, embed {}, {} input channel(s))",
+        "{} ({}, {}, embed {}, {} input channel(s))",
         path.display(),
+        source_name(m),
         precision_name(m.precision),
         m.config.embed_dim,
         m.config.input_channels()
@@ -417,10 +422,7 @@ fn json_eval<'a>(
 ) -> JsonEval<'a> {
     JsonEval {
         model: path.display().to_string(),
-        source: match m.source {
-            ModelSource::Checkpoint => "checkpoint",
-            ModelSource::Blob => "blob",
-        },
+        source: source_name(m),
         precision: precision_name(m.precision),
         dataset: args.dataset.to_string(),
         iou_method: args.iou_name(),
