@@ -76,17 +76,14 @@ fn random_blob(cfg: &ModelConfig, precision: Precision) -> (Vec<u128>, usize) {
     (words, len)
 }
 
+/// The portable kernels and, where CPUID finds better ones, those.
 fn kernel_sets() -> Vec<Kernels> {
-    let mut sets = vec![Kernels::PORTABLE];
-    #[cfg(target_arch = "x86_64")]
-    if is_x86_feature_detected!("avx2")
-        && is_x86_feature_detected!("fma")
-        && is_x86_feature_detected!("f16c")
-    {
-        // SAFETY: the three features were detected on this CPU.
-        sets.push(unsafe { Kernels::x86_avx2_unchecked() });
+    let best = Kernels::detect();
+    if best.name == Kernels::PORTABLE.name {
+        vec![best]
+    } else {
+        vec![Kernels::PORTABLE, best]
     }
-    sets
 }
 
 fn forward(c: &mut Criterion) {

@@ -256,7 +256,7 @@ impl<'a> Blob<'a> {
         if CRC32.checksum(&bytes[..body_end]) != stored_crc {
             return Err(BlobError::ChecksumMismatch);
         }
-        if bytes.as_ptr() as usize % BASE_ALIGN != 0 {
+        if !(bytes.as_ptr() as usize).is_multiple_of(BASE_ALIGN) {
             return Err(BlobError::MisalignedBlob);
         }
         let (header, table) = postcard::take_from_bytes::<Header>(&bytes[PREAMBLE..header_end])

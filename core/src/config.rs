@@ -122,7 +122,7 @@ impl ModelConfig {
             return Err(ConfigError::InputChannels(self.in_chans));
         }
         let d = self.embed_dim as usize;
-        if d == 0 || d % 8 != 0 || d > MAX_EMBED_DIM {
+        if d == 0 || !d.is_multiple_of(8) || d > MAX_EMBED_DIM {
             return Err(ConfigError::EmbedDim(self.embed_dim));
         }
         let fixed = Self::new(self.in_chans, self.embed_dim);

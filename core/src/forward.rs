@@ -153,11 +153,34 @@ struct LayerBufs<'b, N: Numerics> {
     tile_out: &'b mut [f32],
 }
 
+/// Lanes of the partial sums in [`sum_by`], so that reductions vectorise.
+const LANES: usize = 8;
+
+/// `sum(f(i))` over `0..len` with [`LANES`] partial sums (the compiler may
+/// vectorise it; a plain fold fixes the order and does not).
+#[inline(always)]
+fn sum_by(len: usize, f: impl Fn(usize) -> f32) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let full = len - len % LANES;
+    let mut i = 0;
+    while i < full {
+        for (l, a) in acc.iter_mut().enumerate() {
+            *a += f(i + l);
+        }
+        i += LANES;
+    }
+    let mut total = acc.iter().sum::<f32>();
+    for j in full..len {
+        total += f(j);
+    }
+    total
+}
+
 /// LayerNorm of `x` in place (biased variance, as PyTorch).
 fn layer_norm(x: &mut [f32], norm: &Norm<'_>, eps: f32) {
     let n = x.len() as f32;
-    let mean = x.iter().sum::<f32>() / n;
-    let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+    let mean = sum_by(x.len(), |i| x[i]) / n;
+    let var = sum_by(x.len(), |i| (x[i] - mean) * (x[i] - mean)) / n;
     let inv = 1.0 / libm::sqrtf(var + eps);
     for ((v, g), b) in x.iter_mut().zip(norm.gain).zip(norm.bias) {
         *v = (*v - mean) * inv * g + b;
@@ -187,7 +210,9 @@ fn add_bias(rows: &mut [f32], bias: &[f32]) {
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let len = a.len().min(b.len());
+    let (a, b) = (&a[..len], &b[..len]);
+    sum_by(len, |i| a[i] * b[i])
 }
 
 /// Which of the three shift bands (`[0, side-7)`, `[side-7, side-3)`, `[side-3, side)`)
@@ -200,6 +225,23 @@ fn band(p: usize, side: usize) -> u8 {
     } else {
         2
     }
+}
+
+/// `e^x` for the softmax (`x <= 0`): `2^k * p(r)` with `x = k ln 2 + r`,
+/// `|r| <= ln 2 / 2` and a degree-6 Taylor polynomial; relative error below
+/// 1e-6 (tested against `libm::expf`), and a loop of these vectorises.
+#[inline(always)]
+fn exp(x: f32) -> f32 {
+    let x = x.max(-87.0);
+    let k = libm::roundf(x * core::f32::consts::LOG2_E);
+    // ln 2 split in two (Cody-Waite) so that r keeps its precision for large k.
+    let r = (x - k * 0.693_145_75) - k * 1.428_606_8e-6;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    // 2^k through the exponent bits; k is in [-126, 0] here.
+    p * f32::from_bits(((k as i32 + 127) as u32) << 23)
 }
 
 /// Logit added to a masked pair, as the reference's `attn_mask`.
@@ -284,12 +326,10 @@ fn window_head<N: Numerics>(
             }
             max = max.max(*logit);
         }
-        let mut sum = 0.0;
         for l in logits.iter_mut() {
-            *l = libm::expf(*l - max);
-            sum += *l;
+            *l = exp(*l - max);
         }
-        let inv_sum = 1.0 / sum;
+        let inv_sum = 1.0 / sum_by(n, |i| logits[i]);
         for l in logits.iter_mut() {
             *l *= inv_sum;
         }
@@ -914,8 +954,9 @@ fn heads<N: Numerics, O: Observer>(
         ],
     );
     let x = Tokens::<N>::new(x, xs);
-    let (quality, angle, width): (&mut [N::Quality], &mut [N::Angle], &mut [N::Width]) =
-        (typed(quality), typed(angle), typed(width));
+        let quality: &mut [N::Quality] = typed(quality);
+    let angle: &mut [N::Angle] = typed(angle);
+    let width: &mut [N::Width] = typed(width);
     let (row, tile_in, tile_out): (&mut [f32], &mut [N::KernelIn], &mut [f32]) =
         (typed(row), typed(tile_in), typed(tile_out));
     let c = cfg.embed_dim as usize;
@@ -966,5 +1007,33 @@ fn heads<N: Numerics, O: Observer>(
             }
         }
         start += m;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn softmax_exp_is_accurate() {
+        let mut worst = 0.0f32;
+        let mut x = 0.0f32;
+        while x > -87.0 {
+            let (fast, exact) = (exp(x), libm::expf(x));
+            worst = worst.max(((fast - exact) / exact).abs());
+            x -= 0.001_7;
+        }
+        assert!(worst < 1e-6, "relative error {worst}");
+        assert_eq!(exp(0.0), 1.0);
+        assert!(exp(-200.0) >= 0.0);
+    }
+
+    #[test]
+    fn lane_sums_match_plain_sums() {
+        for len in [0, 1, 7, 8, 9, 49, 200] {
+            let v: std::vec::Vec<f32> = (0..len).map(|i| (i as f32 * 0.37).sin()).collect();
+            let plain: f32 = v.iter().sum();
+            assert!((sum_by(len, |i| v[i]) - plain).abs() < 1e-5);
+        }
     }
 }

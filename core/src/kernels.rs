@@ -544,6 +544,139 @@ mod x86 {
 }
 
 #[cfg(target_arch = "x86_64")]
+mod x86_vnni {
+    //! AVX-512 VNNI int8 kernel: `vpdpbusd` multiplies 64 unsigned-by-signed
+    //! byte pairs per instruction. The signed input `a` is offset by 128 to make
+    //! it unsigned, and `128 * sum(w)` (one more `vpdpbusd` per weight row and
+    //! chunk, shared by the block's rows) is subtracted. Sums stay exact in i32
+    //! (at most 1536 * 255 * 128 < 2^31), so results equal the portable kernel's
+    //! bit for bit. Blocks are 4 input rows x 4 weight rows.
+
+    use core::arch::x86_64::*;
+
+    use super::*;
+
+    const R: usize = 4;
+    const C: usize = 4;
+
+    /// # Safety
+    /// AVX-512 F, BW and VNNI must be available; each pointer valid for `k` reads.
+    #[inline(always)]
+    unsafe fn dot<const RR: usize, const CC: usize>(
+        a: [*const i8; RR],
+        w: [*const i8; CC],
+        k: usize,
+    ) -> [[i32; CC]; RR] {
+        // SAFETY (whole body): masked loads read only the first `k` bytes of each
+        // pointer, which the caller guarantees are readable; the features are enabled.
+        unsafe {
+            let offset = _mm512_set1_epi8(-128);
+            let mut acc = [[_mm512_setzero_si512(); CC]; RR];
+            let mut corr = [_mm512_setzero_si512(); CC];
+            let mut p = 0;
+            while p < k {
+                let left = k - p;
+                let mask: __mmask64 = if left >= 64 { !0 } else { (1u64 << left) - 1 };
+                let mut wv = [_mm512_setzero_si512(); CC];
+                for c in 0..CC {
+                    wv[c] = _mm512_maskz_loadu_epi8(mask, w[c].add(p));
+                    corr[c] = _mm512_dpbusd_epi32(corr[c], offset, wv[c]);
+                }
+                for r in 0..RR {
+                    let av = _mm512_xor_si512(_mm512_maskz_loadu_epi8(mask, a[r].add(p)), offset);
+                    for c in 0..CC {
+                        acc[r][c] = _mm512_dpbusd_epi32(acc[r][c], av, wv[c]);
+                    }
+                }
+                p += 64;
+            }
+            let mut out = [[0i32; CC]; RR];
+            for c in 0..CC {
+                let bias = _mm512_reduce_add_epi32(corr[c]);
+                for r in 0..RR {
+                    out[r][c] = _mm512_reduce_add_epi32(acc[r][c]) - bias;
+                }
+            }
+            out
+        }
+    }
+
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    unsafe fn gemm(a: &[i8], s: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut [f32], acc: bool) {
+        let (k, n) = (w.cols, w.rows);
+        let mut col = 0;
+        while col < n {
+            let cc = C.min(n - col);
+            let mut i = 0;
+            while i < m {
+                let rr = R.min(m - i);
+                macro_rules! block {
+                    ($r:literal, $c:literal) => {{
+                        // SAFETY: `i8_entry` checked that rows i..i+rr of `a` and weight
+                        // rows col..col+cc hold k elements; the features are enabled.
+                        let sums = unsafe {
+                            dot::<$r, $c>(
+                                core::array::from_fn(|r| a.as_ptr().add((i + r) * k)),
+                                core::array::from_fn(|c| w.data.as_ptr().add((col + c) * w.stride)),
+                                k,
+                            )
+                        };
+                        for r in 0..$r {
+                            for c in 0..$c {
+                                let v = sums[r][c] as f32 * (s[i + r] * w.scales[col + c]);
+                                write(&mut out[(i + r) * n + col + c], v, acc);
+                            }
+                        }
+                    }};
+                }
+                match (rr, cc) {
+                    (4, 4) => block!(4, 4),
+                    (4, 3) => block!(4, 3),
+                    (4, 2) => block!(4, 2),
+                    (4, _) => block!(4, 1),
+                    (3, 4) => block!(3, 4),
+                    (3, 3) => block!(3, 3),
+                    (3, 2) => block!(3, 2),
+                    (3, _) => block!(3, 1),
+                    (2, 4) => block!(2, 4),
+                    (2, 3) => block!(2, 3),
+                    (2, 2) => block!(2, 2),
+                    (2, _) => block!(2, 1),
+                    (_, 4) => block!(1, 4),
+                    (_, 3) => block!(1, 3),
+                    (_, 2) => block!(1, 2),
+                    _ => block!(1, 1),
+                }
+                i += rr;
+            }
+            col += cc;
+        }
+    }
+
+    pub(super) fn i8_entry(
+        a: &[i8],
+        s: &[f32],
+        m: usize,
+        w: &Matrix<'_, i8>,
+        out: &mut [f32],
+        acc: bool,
+    ) {
+        let (k, n) = (w.cols, w.rows);
+        let covered = a.len() >= m * k
+            && out.len() >= m * n
+            && s.len() >= m
+            && w.scales.len() >= n
+            && (n == 0 || w.data.len() >= (n - 1) * w.stride + k);
+        if !covered {
+            return gemm_i8_body(a, s, m, w, out, acc);
+        }
+        // SAFETY: only reachable through `Kernels::x86_avx512_vnni_unchecked`,
+        // whose caller guarantees AVX-512 F/BW/VNNI; bounds were checked above.
+        unsafe { gemm(a, s, m, w, out, acc) }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
 impl Kernels {
     /// The kernels compiled with AVX2, FMA and F16C enabled.
     ///
@@ -558,6 +691,77 @@ impl Kernels {
             f16: x86::f16_entry,
             i8: x86::i8_entry,
         }
+    }
+
+    /// The AVX2 kernels with the int8 product on AVX-512 VNNI.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2, FMA, F16C, AVX-512 F, AVX-512 BW and
+    /// AVX-512 VNNI.
+    pub unsafe fn x86_avx512_vnni_unchecked() -> Self {
+        Self {
+            name: "x86-avx512-vnni",
+            // SAFETY: the caller guarantees AVX2, FMA and F16C among the rest.
+            i8: x86_vnni::i8_entry,
+            ..unsafe { Self::x86_avx2_unchecked() }
+        }
+    }
+
+    /// The fastest kernels this CPU runs, found with CPUID (no `std` needed).
+    pub fn detect() -> Self {
+        let f = x86_features();
+        if f.avx2 && f.avx512_vnni {
+            // SAFETY: CPUID and XGETBV report every feature these kernels use,
+            // with the OS saving the AVX and AVX-512 register state.
+            unsafe { Self::x86_avx512_vnni_unchecked() }
+        } else if f.avx2 {
+            // SAFETY: as above, for AVX2, FMA and F16C.
+            unsafe { Self::x86_avx2_unchecked() }
+        } else {
+            Self::PORTABLE
+        }
+    }
+}
+
+/// The CPU features the x86 kernels use, as CPUID and XGETBV report them.
+#[cfg(target_arch = "x86_64")]
+struct X86Features {
+    /// AVX2, FMA and F16C, with the OS saving YMM state.
+    avx2: bool,
+    /// AVX-512 F, BW and VNNI, with the OS saving ZMM state.
+    avx512_vnni: bool,
+}
+
+#[cfg(target_arch = "x86_64")]
+fn x86_features() -> X86Features {
+    use core::arch::x86_64::{__cpuid, __cpuid_count, _xgetbv};
+    // SAFETY: CPUID exists on every x86-64 CPU; XGETBV is executed only when
+    // CPUID reports OSXSAVE.
+    unsafe {
+        let l1 = __cpuid(1);
+        let bit = |r: u32, b: u32| r >> b & 1 == 1;
+        if !bit(l1.ecx, 27) {
+            return X86Features {
+                avx2: false,
+                avx512_vnni: false,
+            };
+        }
+        let xcr0 = _xgetbv(0);
+        let ymm = xcr0 & 0b110 == 0b110;
+        let zmm = xcr0 & 0b1110_0110 == 0b1110_0110;
+        let l7 = __cpuid_count(7, 0);
+        let avx2 = ymm && bit(l1.ecx, 12) && bit(l1.ecx, 28) && bit(l1.ecx, 29) && bit(l7.ebx, 5);
+        let avx512_vnni = zmm && bit(l7.ebx, 16) && bit(l7.ebx, 30) && bit(l7.ecx, 11);
+        X86Features { avx2, avx512_vnni }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+impl Kernels {
+    /// The fastest kernels for this target: the portable ones, compiled for
+    /// the features the target enables.
+    pub fn detect() -> Self {
+        Self::PORTABLE
     }
 }
 
@@ -578,37 +782,25 @@ mod tests {
 
     /// Every kernel set this machine supports.
     fn kernel_sets() -> impl Iterator<Item = Kernels> {
-        let mut sets = heapless::Vec::<Kernels, 2>::new();
+        let mut sets = heapless::Vec::<Kernels, 3>::new();
         let _ = sets.push(Kernels::PORTABLE);
         #[cfg(target_arch = "x86_64")]
-        if cfg!(target_feature = "avx2") || detect_avx2() {
-            // SAFETY: `detect_avx2` (CPUID) confirmed AVX2, FMA and F16C.
-            let _ = sets.push(unsafe { Kernels::x86_avx2_unchecked() });
+        {
+            let f = x86_features();
+            if f.avx2 {
+                // SAFETY: CPUID reported AVX2, FMA and F16C.
+                let _ = sets.push(unsafe { Kernels::x86_avx2_unchecked() });
+            }
+            if f.avx2 && f.avx512_vnni {
+                // SAFETY: CPUID reported AVX-512 F/BW/VNNI too.
+                let _ = sets.push(unsafe { Kernels::x86_avx512_vnni_unchecked() });
+            }
         }
         sets.into_iter()
     }
 
-    #[cfg(target_arch = "x86_64")]
-    fn detect_avx2() -> bool {
-        use core::arch::x86_64::{__cpuid, __cpuid_count, _xgetbv};
-        // SAFETY: CPUID is available on every x86-64 CPU; XGETBV only when OSXSAVE is set.
-        unsafe {
-            let l1 = __cpuid(1);
-            let (fma, osxsave, avx, f16c) = (
-                l1.ecx >> 12 & 1,
-                l1.ecx >> 27 & 1,
-                l1.ecx >> 28 & 1,
-                l1.ecx >> 29 & 1,
-            );
-            if fma & osxsave & avx & f16c == 0 || _xgetbv(0) & 0b110 != 0b110 {
-                return false;
-            }
-            __cpuid_count(7, 0).ebx >> 5 & 1 == 1
-        }
-    }
-
     /// Shapes around the block sizes (4 rows x 2 columns) and lane widths (8, 16).
-    const SHAPES: [(usize, usize, usize); 9] = [
+    const SHAPES: [(usize, usize, usize); 12] = [
         (1, 1, 1),
         (3, 1, 7),
         (4, 2, 8),
@@ -618,6 +810,9 @@ mod tests {
         (49, 24, 24),
         (8, 33, 49),
         (2, 7, 200),
+        (6, 9, 64),
+        (4, 4, 65),
+        (3, 5, 130),
     ];
 
     #[test]
