@@ -4,4 +4,5 @@
 pub mod camera;
 pub mod draw;
 pub mod frame;
+pub mod pipeline;
 pub mod sim;
