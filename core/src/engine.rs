@@ -176,7 +176,8 @@ pub struct Engine<'m, 'a> {
 
 impl<'m, 'a> Engine<'m, 'a> {
     /// An engine for `model` working in `arena`, which must hold at least
-    /// `model.plan().arena_bytes()` bytes (any alignment).
+    /// `model.plan().arena_bytes()` bytes (any alignment). It uses the fastest
+    /// matrix kernels the CPU runs ([`Kernels::detect`]).
     pub fn new(model: &'m Model<'m>, arena: &'a mut [u8]) -> Result<Self, EngineError> {
         let plan = model.plan();
         let found = arena.len();
@@ -192,7 +193,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             model,
             arena,
             plan,
-            kernels: Kernels::PORTABLE,
+            kernels: Kernels::detect(),
             channels_ready: 0,
             output_ready: false,
         })

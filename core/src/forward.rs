@@ -954,7 +954,7 @@ fn heads<N: Numerics, O: Observer>(
         ],
     );
     let x = Tokens::<N>::new(x, xs);
-        let quality: &mut [N::Quality] = typed(quality);
+    let quality: &mut [N::Quality] = typed(quality);
     let angle: &mut [N::Angle] = typed(angle);
     let width: &mut [N::Width] = typed(width);
     let (row, tile_in, tile_out): (&mut [f32], &mut [N::KernelIn], &mut [f32]) =

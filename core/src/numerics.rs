@@ -6,27 +6,36 @@
 //! | [`F16`] | f16 | f32 | f32 | f32 (weights widened in the kernel) | f32 / f32 / f32 |
 //! | [`Int8`] | i8, per-row scale | i8, per-tensor scale | i8 | i32 accumulation, f32 elsewhere | i16 / i8 / i8 |
 //!
-//! In int8, only matrix products run on integers. Stored tensors (the network
-//! input, residual stream, skips) and the attention output use per-tensor
-//! scales calibrated on sample images. Rows that a LayerNorm or the MLP's
-//! ReLU produce for a matrix product are quantised with a per-row scale taken
-//! from the row itself (its largest magnitude over 127): the row already
-//! exists in f32, so this costs one pass over it, and it removes the error
-//! that one calibrated scale makes on rows of very different ranges (measured
-//! on the trained c48 model: the sin head's cosine to f32 rises from 0.986
-//! with all-static scales). The kernels take one scale per input row.
+//! In int8, only matrix products run on integers (i32 accumulation, exact).
+//! Activations are int8 with these scales:
 //!
-//! Everything else: LayerNorm, softmax, the
-//! attention products of one window (49x49 per head), residual adds and the
-//! patch expands' LayerNorms dequantise their int8 inputs to f32, compute, and
-//! requantise the result with the scale of the activation point they write
-//! (see [`crate::points`]). Residual adds therefore cost no extra rescale
-//! step: the block reads its int8 input at the input's scale and writes the
-//! sum at the output's scale. The concat linears of the decoder run two int8
-//! products (current tensor and skip, each with its own scale) into one f32
-//! accumulator. A Cortex-M7 has a single-precision FPU, so this is the layout
-//! that keeps the 1.6 G multiply-adds on integers and the few million
-//! nonlinear operations exact enough.
+//! - **Calibrated per-tensor scales** (from the blob, see [`crate::points`])
+//!   for the network input, the attention outputs (written head by head, so
+//!   no row is complete before it is quantised) and the quality and width
+//!   output planes.
+//! - **Per-token scales** for the stored token tensors (residual stream and
+//!   skips): each row is stored with its own scale (largest magnitude / 127),
+//!   kept beside the tensor (4 bytes a token, counted in the memory plan), so
+//!   in-place updates need no global rescale.
+//! - **Per-row scales** for the rows a LayerNorm or the MLP's ReLU hands to a
+//!   matrix product, taken from the row itself: it already exists in f32, so
+//!   this costs one pass over it.
+//!
+//! The kernels take one scale per input row, so all three feed the same
+//! product. Measured on the trained c48 model (sin head, the smallest of the
+//! four), cosine similarity to f32 went from 0.986 with calibrated per-tensor
+//! scales everywhere to 0.992 with these, and every fixture's top-1 grasp
+//! now matches f32.
+//!
+//! Everything else runs in f32 on dequantised values: LayerNorm, softmax and
+//! the two attention products of a window (49x49 per head, on the f32
+//! kernel), residual adds (the block reads its input rows at their scales and
+//! stores the sums at new ones), the patch expands' reshape and LayerNorm
+//! (pure indexing, then f32), and the heads. The decoder's concat linears run
+//! two int8 products (current tensor and skip, each at its own row scales)
+//! into one f32 accumulator. A Cortex-M7 has a single-precision FPU, so this
+//! keeps the 1.6 G multiply-adds on integers and the few million nonlinear
+//! operations in floating point.
 
 use half::f16;
 

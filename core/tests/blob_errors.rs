@@ -861,9 +861,20 @@ fn channel_mismatch_with_rgb_and_rgbd_models() {
     assert_eq!(engine.infer(), Err(EngineError::InputIncomplete));
 }
 
+/// An arena of exactly `arena_bytes` works wherever it starts. Every start is checked
+/// with a full inference in release builds; a debug forward pass takes seconds, so
+/// debug builds run it at the first and last skew (and `Engine::new` at all of them).
 #[test]
 fn exact_arena_at_every_misalignment() {
-    for precision in [Precision::F32, Precision::Int8] {
+    let (precisions, infer_at): (&[Precision], &[usize]) = if cfg!(debug_assertions) {
+        (&[Precision::F32], &[0, 15])
+    } else {
+        (
+            &[Precision::F32, Precision::Int8],
+            &[0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15],
+        )
+    };
+    for &precision in precisions {
         let bytes = Parts::new(TINY, precision).encode();
         let model = load(&bytes).unwrap();
         let needed = model.plan().arena_bytes();
@@ -875,6 +886,9 @@ fn exact_arena_at_every_misalignment() {
             let mut engine = Engine::new(&model, arena(&mut words, needed, skew))
                 .unwrap_or_else(|e| panic!("{precision:?} skew {skew}: {e}"));
             engine.set_input(&x).unwrap();
+            if !infer_at.contains(&skew) {
+                continue;
+            }
             engine.infer().unwrap();
             let values: Vec<u32> = pixels
                 .iter()
@@ -898,21 +912,17 @@ fn exact_arena_at_every_misalignment() {
 // Fuzz seeds
 // ---------------------------------------------------------------------------
 
-/// Largest seed worth committing.
+/// Largest seed worth committing; a valid blob (at least ~250 KiB, int8 embed 8) is
+/// bigger, so the seeds are blobs cut short and recipes for the fuzz target to build one.
 const MAX_SEED: usize = 200 * 1024;
 
 /// The `fuzz/corpus/blob_load` seeds: name, bytes, and what loading them gives.
-fn fuzz_seeds() -> Vec<(&'static str, Vec<u8>, Result<(), BlobError>)> {
+fn fuzz_seeds() -> Vec<(&'static str, Vec<u8>, BlobError)> {
     let mut seeds = Vec::new();
     let mut add = |name, bytes: &AlignedBytes| {
-        let result = load(bytes).map(|_| ());
-        seeds.push((name, bytes.bytes().to_vec(), result));
+        let err = load(bytes).map(|_| ()).unwrap_err();
+        seeds.push((name, bytes.bytes().to_vec(), err));
     };
-    let int8 = Parts::new(TINY, Precision::Int8);
-    let full = int8.encode();
-    if full.len <= MAX_SEED {
-        add("seed-valid-int8-embed8", &full);
-    }
     for (name, precision) in [
         ("seed-header-f32-embed8", Precision::F32),
         ("seed-header-f16-embed8", Precision::F16),
@@ -926,8 +936,7 @@ fn fuzz_seeds() -> Vec<(&'static str, Vec<u8>, Result<(), BlobError>)> {
         add(name, &bytes);
     }
     // The first few tensors only: header, table, and the data of the patch embedding.
-    let parts = Parts::new(TINY, Precision::F32);
-    let mut prefix = parts.clone();
+    let mut prefix = Parts::new(TINY, Precision::F32);
     let keep = 6;
     prefix.entries.truncate(keep);
     prefix.header.tensor_count = keep as u32;
@@ -935,10 +944,24 @@ fn fuzz_seeds() -> Vec<(&'static str, Vec<u8>, Result<(), BlobError>)> {
     prefix.data.truncate(end);
     add("seed-prefix-f32-embed8", &prefix.encode());
     // Preamble and checksum only.
-    let mut tiny = AlignedBytes::from_slice(&full.bytes()[..16]);
-    tiny.bytes_mut()[8..12].fill(0);
-    tiny.reseal();
-    add("seed-empty-header", &tiny);
+    let mut empty = AlignedBytes::zeroed(16);
+    empty.bytes_mut()[..4].copy_from_slice(&MAGIC);
+    empty.bytes_mut()[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    empty.reseal();
+    add("seed-empty-header", &empty);
+    // Recipes (see fuzz/fuzz_targets/blob_load.rs): `GEN\0`, precision (0 f32, 1 f16,
+    // 2 int8), input channels (0 depth, 1 RGB, 2 RGB-D), then weight bytes.
+    for (name, precision, chans) in [
+        ("seed-recipe-f32-depth", 0u8, 0u8),
+        ("seed-recipe-f16-rgbd", 1, 2),
+        ("seed-recipe-int8-depth", 2, 0),
+        ("seed-recipe-int8-rgb", 2, 1),
+    ] {
+        let mut bytes = b"GEN\0".to_vec();
+        bytes.extend([precision, chans]);
+        bytes.extend((0u8..32).map(|i| i.wrapping_mul(37) ^ 0x5a));
+        add(name, &AlignedBytes::from_slice(&bytes));
+    }
     seeds
 }
 
@@ -947,22 +970,28 @@ fn seed_dir() -> PathBuf {
 }
 
 /// The committed seeds are what [`fuzz_seeds`] makes (set `TFGRASP_WRITE_SEEDS=1` to
-/// rewrite them), stay small, and load as expected.
+/// rewrite them), stay small, and are rejected where expected.
 #[test]
 fn committed_fuzz_seeds() {
-    let seeds = fuzz_seeds();
+    let first = weight(Module::PatchEmbed);
+    let seventh = Parts::new(TINY, Precision::F32).names[6];
     let dir = seed_dir();
     let write = std::env::var_os("TFGRASP_WRITE_SEEDS").is_some();
     if write {
         std::fs::create_dir_all(&dir).unwrap();
     }
-    for (name, bytes, result) in &seeds {
+    for (name, bytes, err) in fuzz_seeds() {
         assert!(bytes.len() <= MAX_SEED, "{name}: {} bytes", bytes.len());
-        let expected_ok = name.starts_with("seed-valid");
-        assert_eq!(result.is_ok(), expected_ok, "{name}: {result:?}");
+        let expected = match name {
+            n if n.starts_with("seed-header") => BlobError::TensorBounds(first),
+            n if n.starts_with("seed-prefix") => BlobError::MissingTensor(seventh),
+            n if n.starts_with("seed-recipe") => BlobError::BadMagic,
+            _ => BlobError::MalformedHeader,
+        };
+        assert_eq!(err, expected, "{name}");
         let path = dir.join(name);
         if write {
-            std::fs::write(&path, bytes).unwrap();
+            std::fs::write(&path, &bytes).unwrap();
         } else if dir.is_dir() {
             let committed = std::fs::read(&path).unwrap_or_else(|e| {
                 panic!(
@@ -971,7 +1000,7 @@ fn committed_fuzz_seeds() {
                 )
             });
             assert!(
-                committed == *bytes,
+                committed == bytes,
                 "{} is stale; regenerate with TFGRASP_WRITE_SEEDS=1",
                 path.display()
             );

@@ -94,25 +94,9 @@ pub fn load_model(path: &Path) -> Result<LoadedModel> {
     })
 }
 
-/// The fastest matrix kernels this CPU runs, if faster than the portable ones.
-pub fn fast_kernels() -> Option<Kernels> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if is_x86_feature_detected!("avx2")
-            && is_x86_feature_detected!("fma")
-            && is_x86_feature_detected!("f16c")
-        {
-            // SAFETY: the three features these kernels are compiled with were just
-            // detected on this CPU.
-            return Some(unsafe { Kernels::x86_avx2_unchecked() });
-        }
-    }
-    None
-}
-
-/// The name of the kernels [`evaluate`] uses on this CPU.
+/// The name of the kernels [`evaluate`] uses on this CPU (the engine picks them).
 pub fn kernel_name() -> &'static str {
-    fast_kernels().unwrap_or(Kernels::PORTABLE).name
+    Kernels::detect().name
 }
 
 /// How to score.
@@ -219,11 +203,7 @@ pub fn evaluate(
             .collect();
         let mut engines = Vec::with_capacity(views.len());
         for (model, arena) in views.iter().zip(arenas.iter_mut()) {
-            let mut engine = Engine::new(model, arena).map_err(|e| anyhow!("{e}"))?;
-            if let Some(k) = fast_kernels() {
-                engine.set_kernels(k);
-            }
-            engines.push(engine);
+                        engines.push(Engine::new(model, arena).map_err(|e| anyhow!("{e}"))?);
         }
         while !failed.load(Ordering::Relaxed) {
             let i = next.fetch_add(1, Ordering::Relaxed);
