@@ -272,6 +272,61 @@ impl MemoryPlan {
     pub const fn layer_scratch_bytes(&self) -> usize {
         self.layer.tile_out.end() - self.layer.row.offset
     }
+
+    /// What each phase of a frame holds, in bytes: `(phase, buffer, bytes)`.
+    /// The arena is the largest phase total ([`MemoryPlan::working_bytes`]).
+    pub fn breakdown(&self) -> [(&'static str, &'static str, usize); 12] {
+        let skips: usize = self.skips.iter().map(|r| r.len).sum();
+        let skip_scales: usize = self.skip_scales.iter().map(|r| r.len).sum();
+        let l = &self.layer;
+        let h = &self.head;
+        [
+            ("prepare", "network input", self.input.len),
+            ("prepare", "f32 preprocessing planes", self.prepare.len),
+            (
+                "network",
+                "residual stream x (+ token scales)",
+                self.x.len + self.x_scales.len,
+            ),
+            (
+                "network",
+                "skip tensors (+ token scales)",
+                skips + skip_scales,
+            ),
+            (
+                "network",
+                "attention window (tokens in/out, one head's q/k/v, scores)",
+                l.window_in.len + l.window_out.len + l.qkv.len + l.scores.len,
+            ),
+            (
+                "network",
+                "token tile (row, tile in/out)",
+                l.row.len + l.tile_in.len + l.tile_out.len,
+            ),
+            ("network", "phase peak", self.network_bytes()),
+            (
+                "heads",
+                "residual stream x (+ token scales)",
+                self.x.len + self.x_scales.len,
+            ),
+            (
+                "heads",
+                "output planes (quality, angle, width)",
+                self.map_bytes(),
+            ),
+            (
+                "heads",
+                "head tile (row, tile in/out)",
+                h.row.len + h.tile_in.len + h.tile_out.len,
+            ),
+            ("heads", "phase peak", self.head_bytes()),
+            (
+                "post-processing",
+                "output planes (blurred in place)",
+                self.map_bytes(),
+            ),
+        ]
+    }
 }
 
 #[cfg(test)]
