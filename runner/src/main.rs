@@ -18,7 +18,7 @@ use tfgrasp::camera::Intrinsics;
 use tfgrasp::draw::{self, ColourMap};
 use tfgrasp::frame::{self, DepthImage, FrameError, RgbImage};
 use tfgrasp::pipeline::{
-    phase_name, DetectOptions, Detector, FrameResult, Timings, MAP_SIDE, MAX_GRASPS,
+    self, phase_name, DetectOptions, Detector, FrameResult, Timings, MAP_SIDE, MAX_GRASPS,
 };
 use tfgrasp::sim::{self, PixelGrasp, SimConfig};
 use tfgrasp_core::kernels::Kernels;
@@ -713,15 +713,25 @@ fn bench(args: &BenchArgs) -> Result<()> {
         timings.iter().map(|t| ms(t.detect)).collect(),
     );
 
-    // The portable kernels in the same process, for the speed-up of the selected ones.
-    let portable_ms = if selected.name == Kernels::PORTABLE.name {
-        median
-    } else {
-        detector.set_kernels(Kernels::PORTABLE);
-        let portable = time_runs(&mut detector, &depth, args.warmup.min(2), args.runs)?;
-        detector.set_kernels(selected);
-        median_ms(&mut portable.iter().map(|t| ms(t.total())).collect::<Vec<_>>())
-    };
+    // Every other kernel set in the same process, for the speed-ups.
+    let mut sets: Vec<(&'static str, f64)> = Vec::new();
+    for kernels in pipeline::kernel_sets() {
+        if kernels.name == selected.name {
+            sets.push((kernels.name, median));
+            continue;
+        }
+        detector.set_kernels(kernels);
+        let runs = time_runs(&mut detector, &depth, args.warmup.min(2), args.runs)?;
+        sets.push((
+            kernels.name,
+            median_ms(&mut runs.iter().map(|t| ms(t.total())).collect::<Vec<_>>()),
+        ));
+    }
+    detector.set_kernels(selected);
+    let portable_ms = sets
+        .iter()
+        .find(|(name, _)| *name == Kernels::PORTABLE.name)
+        .map_or(median, |s| s.1);
     let speedup = portable_ms / median;
     let cfg = *detector.model().config();
     let working = detector.working_bytes();
@@ -747,6 +757,10 @@ fn bench(args: &BenchArgs) -> Result<()> {
                 "selected_median_ms": median,
                 "portable_median_ms": portable_ms,
                 "speedup_vs_portable": speedup,
+                "sets": sets
+                    .iter()
+                    .map(|(name, m)| json!({"name": name, "median_ms": m}))
+                    .collect::<Vec<_>>(),
             },
         });
         println!("{value}");
@@ -774,13 +788,18 @@ fn bench(args: &BenchArgs) -> Result<()> {
     for (name, m) in &stages {
         println!("  {name:<12} {m:8.3}");
     }
-    if selected.name == Kernels::PORTABLE.name {
+    if sets.len() == 1 {
         println!("kernels: portable only (no SIMD set detected on this CPU)");
     } else {
-        println!(
-            "kernels: portable {portable_ms:.2} ms, {} {median:.2} ms: {speedup:.2}x",
-            selected.name
-        );
+        println!("kernels (median ms, speed-up over portable):");
+        for (name, m) in &sets {
+            let mark = if *name == selected.name {
+                " (selected)"
+            } else {
+                ""
+            };
+            println!("  {name:<16} {m:8.2}  {:5.2}x{mark}", portable_ms / m);
+        }
     }
     Ok(())
 }

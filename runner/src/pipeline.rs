@@ -115,21 +115,38 @@ impl From<FrameError> for DetectError {
     }
 }
 
-/// The fastest matrix kernels this CPU supports: the AVX2/FMA/F16C set on
-/// x86-64 when all three features are detected, else the portable ones.
+/// The fastest matrix kernels this CPU supports ([`Kernels::detect`]: the
+/// AVX-512 VNNI set, else the AVX2/FMA/F16C set on x86-64 as CPUID reports
+/// them, else the portable ones).
 pub fn best_kernels() -> Kernels {
+    Kernels::detect()
+}
+
+/// Every kernel set this CPU runs, slowest first: the portable ones, then on
+/// x86-64 the AVX2 set and the AVX-512 VNNI set as supported. The last is
+/// [`best_kernels`].
+pub fn kernel_sets() -> Vec<Kernels> {
+    let best = best_kernels();
+    let mut sets = vec![Kernels::PORTABLE];
     #[cfg(target_arch = "x86_64")]
     {
-        if std::is_x86_feature_detected!("avx2")
+        if best.name != Kernels::PORTABLE.name
+            && std::is_x86_feature_detected!("avx2")
             && std::is_x86_feature_detected!("fma")
             && std::is_x86_feature_detected!("f16c")
         {
             // SAFETY: `x86_avx2_unchecked` requires AVX2, FMA and F16C, and all
             // three were just detected on the CPU this process runs on.
-            return unsafe { Kernels::x86_avx2_unchecked() };
+            let avx2 = unsafe { Kernels::x86_avx2_unchecked() };
+            if avx2.name != best.name {
+                sets.push(avx2);
+            }
         }
     }
-    Kernels::PORTABLE
+    if best.name != Kernels::PORTABLE.name {
+        sets.push(best);
+    }
+    sets
 }
 
 /// What to do with one frame.
@@ -505,6 +522,13 @@ mod tests {
         holed.metres[99 * 224 + 99] = 0.6;
         assert_eq!(centre_depth(&holed, 100.0, 100.0), Some(0.6f32 as f64));
         assert_eq!(centre_depth(&holed, f32::NAN, 3.0), None);
+    }
+
+    #[test]
+    fn kernel_sets_run_from_portable_to_best() {
+        let sets = kernel_sets();
+        assert_eq!(sets[0].name, Kernels::PORTABLE.name);
+        assert_eq!(sets.last().unwrap().name, best_kernels().name);
     }
 
     #[test]

@@ -455,6 +455,9 @@ fn bench_json_has_the_fields() {
     assert!(k["selected"].is_string());
     assert!(f(&k["portable_median_ms"]) > 0.0);
     assert!(f(&k["speedup_vs_portable"]) > 0.0);
+    let sets = k["sets"].as_array().unwrap();
+    assert_eq!(sets[0]["name"], "portable");
+    assert_eq!(sets.last().unwrap()["name"], k["selected"]);
 }
 
 // ------------------------------------------------------------ bad input --
