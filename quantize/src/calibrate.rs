@@ -1,16 +1,23 @@
 //! Activation calibration: run the f32 engine over sample inputs, observe every
 //! activation point, and choose each point's int8 scale.
 //!
-//! Two methods:
+//! The engine gives most int8 tensors per-token or per-row scales of their own
+//! (see `tfgrasp_core::numerics`); calibrated per-tensor scales remain for the
+//! network input, the attention outputs and the quality and width planes.
+//! Three methods choose them:
 //! - [`Method::MinMax`]: the scale covers the largest magnitude seen. Nothing
 //!   clips, but one outlier coarsens the whole tensor.
-//! - [`Method::Percentile`] (the tool's default, 99.99): the scale covers that
-//!   percentile of magnitudes, from a log-spaced histogram. Transformer
-//!   activations are heavy-tailed (a few channels of the residual stream and
-//!   the MLP hidden layer run far above the rest), so clipping the rarest
-//!   0.01% buys finer steps for everything else. Points whose clipping would
-//!   be visible downstream as a hard limit (the network input, the quality and
-//!   width heads) always use min-max.
+//! - [`Method::Percentile`]: the scale covers that percentile of magnitudes.
+//! - [`Method::Mse`] (the tool's default): the clipping range that minimises
+//!   the expected squared quantisation error over the observed magnitudes
+//!   (clipped values cost their excess squared, the rest a rounding error of
+//!   step^2 / 12), searched over the histogram's bin edges. It clips only
+//!   where that pays off in error, not at a fixed rank.
+//!
+//! The network input and the quality and width planes always use min-max:
+//! clipping there would show up as a hard limit on depth or on the grasps.
+//! Magnitudes are binned log-spaced (64 bins a decade from 1e-6), so the
+//! statistics of any number of images take fixed memory.
 
 use anyhow::{Context, Result};
 use tfgrasp_core::points::{Observer, Point, POINT_COUNT};
@@ -23,17 +30,21 @@ pub enum Method {
     MinMax,
     /// This percentile (0..100) of magnitudes.
     Percentile(f64),
+    /// The clipping range with the least expected squared error.
+    Mse,
 }
 
 impl std::str::FromStr for Method {
     type Err = anyhow::Error;
     fn from_str(s: &str) -> Result<Self> {
-        if s == "minmax" {
-            return Ok(Self::MinMax);
+        match s {
+            "minmax" => return Ok(Self::MinMax),
+            "mse" => return Ok(Self::Mse),
+            _ => {}
         }
-        let p = s
-            .strip_prefix("percentile:")
-            .context("calibration method is `minmax` or `percentile:P` (e.g. percentile:99.99)")?;
+        let p = s.strip_prefix("percentile:").context(
+            "calibration method is `mse`, `minmax` or `percentile:P` (e.g. percentile:99.99)",
+        )?;
         let p: f64 = p.parse().context("percentile must be a number")?;
         anyhow::ensure!(p > 0.0 && p <= 100.0, "percentile must be in (0, 100]");
         Ok(Self::Percentile(p))
@@ -97,13 +108,21 @@ fn never_clip(point: Point) -> bool {
 
 impl Calibrator {
     /// Runs `model` (f32 or fp16) on every input, observing all points.
-    pub fn observe_inputs<'i>(&mut self, model: &Model<'_>, inputs: impl IntoIterator<Item = &'i [f32]>) -> Result<usize> {
+    pub fn observe_inputs<'i>(
+        &mut self,
+        model: &Model<'_>,
+        inputs: impl IntoIterator<Item = &'i [f32]>,
+    ) -> Result<usize> {
         let mut arena = vec![0u8; model.plan().arena_bytes()];
         let mut engine = Engine::new(model, &mut arena).map_err(|e| anyhow::anyhow!("{e}"))?;
         let mut n = 0;
         for input in inputs {
-            engine.set_input_observed(input, self).map_err(|e| anyhow::anyhow!("{e}"))?;
-            engine.infer_observed(self).map_err(|e| anyhow::anyhow!("{e}"))?;
+            engine
+                .set_input_observed(input, self)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            engine
+                .infer_observed(self)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
             n += 1;
         }
         Ok(n)
@@ -115,8 +134,10 @@ impl Calibrator {
             .map(|point| {
                 let i = point.index();
                 let range = match method {
-                    Method::Percentile(p) if !never_clip(point) => self.percentile(i, p).min(self.max_abs[i]),
-                    _ => self.max_abs[i],
+                    _ if never_clip(point) => self.max_abs[i],
+                    Method::Percentile(p) => self.percentile(i, p).min(self.max_abs[i]),
+                    Method::Mse => self.least_squared_error(i),
+                    Method::MinMax => self.max_abs[i],
                 };
                 if range > 0.0 {
                     range / 127.0
@@ -142,6 +163,51 @@ impl Calibrator {
             }
         }
         self.max_abs[i]
+    }
+
+    /// The clipping range of point `i` with the least expected squared int8
+    /// error, among the histogram's bin edges (down to 1/16 of the largest
+    /// magnitude) and the largest magnitude itself.
+    fn least_squared_error(&self, i: usize) -> f32 {
+        let hist = &self.histograms[i];
+        let max = f64::from(self.max_abs[i]);
+        if max <= 0.0 {
+            return 0.0;
+        }
+        // A bin's magnitudes stand at its geometric centre.
+        let centre = |b: usize| {
+            (MIN_MAGNITUDE * 10f64.powf((b as f64 + 0.5) / BINS_PER_DECADE as f64)).min(max)
+        };
+        let cost = |clip: f64| -> f64 {
+            let rounding = (clip / 127.0).powi(2) / 12.0;
+            hist.iter()
+                .enumerate()
+                .filter(|(_, n)| **n > 0)
+                .map(|(b, n)| {
+                    let v = centre(b);
+                    *n as f64
+                        * if v > clip {
+                            (v - clip).powi(2)
+                        } else {
+                            rounding
+                        }
+                })
+                .sum()
+        };
+        let mut best = (cost(max), max);
+        for b in 0..BINS {
+            let clip = bin_upper(b);
+            if clip >= max {
+                break;
+            }
+            if clip >= max / 16.0 {
+                let c = cost(clip);
+                if c < best.0 {
+                    best = (c, clip);
+                }
+            }
+        }
+        best.1 as f32
     }
 
     /// Largest magnitude seen at each point.

@@ -84,8 +84,8 @@ struct ConvertArgs {
     /// Calibrate on the first N samples of the dataset.
     #[arg(long, value_name = "N", default_value_t = 16)]
     calibration_images: usize,
-    /// Activation-scale method: minmax or percentile:P.
-    #[arg(long, default_value = "percentile:99.99")]
+    /// Activation-scale method: mse, minmax or percentile:P.
+    #[arg(long, default_value = "mse")]
     method: Method,
     /// Where to write the blob.
     #[arg(long, short)]
@@ -296,6 +296,7 @@ fn calibrate(
     }
     let method_name = match method {
         Method::MinMax => "minmax".to_owned(),
+        Method::Mse => "mse".to_owned(),
         Method::Percentile(p) => format!("percentile:{p}"),
     };
     println!(
