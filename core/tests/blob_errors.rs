@@ -418,7 +418,8 @@ fn malformed_header() {
 
 #[test]
 fn invalid_config() {
-    let cases: [(fn(&mut ModelConfig), ConfigError); 5] = [
+    type Edit = fn(&mut ModelConfig);
+    let cases: [(Edit, ConfigError); 5] = [
         (|c| c.in_chans = 2, ConfigError::InputChannels(2)),
         (|c| c.in_chans = 0, ConfigError::InputChannels(0)),
         (|c| c.embed_dim = 12, ConfigError::EmbedDim(12)),
@@ -950,7 +951,7 @@ fn fuzz_seeds() -> Vec<(&'static str, Vec<u8>, BlobError)> {
     empty.reseal();
     add("seed-empty-header", &empty);
     // Recipes (see fuzz/fuzz_targets/blob_load.rs): `GEN\0`, precision (0 f32, 1 f16,
-    // 2 int8), input channels (0 depth, 1 RGB, 2 RGB-D), then weight bytes.
+    // 2 int8), input channels (0 depth, 1 RGB, 2 RGB-D).
     for (name, precision, chans) in [
         ("seed-recipe-f32-depth", 0u8, 0u8),
         ("seed-recipe-f16-rgbd", 1, 2),
@@ -959,7 +960,6 @@ fn fuzz_seeds() -> Vec<(&'static str, Vec<u8>, BlobError)> {
     ] {
         let mut bytes = b"GEN\0".to_vec();
         bytes.extend([precision, chans]);
-        bytes.extend((0u8..32).map(|i| i.wrapping_mul(37) ^ 0x5a));
         add(name, &AlignedBytes::from_slice(&bytes));
     }
     seeds
@@ -985,7 +985,7 @@ fn committed_fuzz_seeds() {
         let expected = match name {
             n if n.starts_with("seed-header") => BlobError::TensorBounds(first),
             n if n.starts_with("seed-prefix") => BlobError::MissingTensor(seventh),
-            n if n.starts_with("seed-recipe") => BlobError::BadMagic,
+            n if n.starts_with("seed-recipe") => BlobError::Truncated,
             _ => BlobError::MalformedHeader,
         };
         assert_eq!(err, expected, "{name}");
