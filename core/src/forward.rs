@@ -11,8 +11,8 @@
 //! row is stored, so in-place updates need no global rescaling.
 
 use crate::config::{
-    ModelConfig, BLOCKS_PER_STAGE, GRID, HEADS, IMAGE_SIZE, MLP_RATIO, PATCH_SIZE, SHIFT, STAGES,
-    WINDOW, WINDOW_TOKENS,
+    ModelConfig, BLOCKS_PER_STAGE, GRID, HEADS, IMAGE_SIZE, MAX_EMBED_DIM, MLP_RATIO, PATCH_SIZE,
+    SHIFT, STAGES, WINDOW, WINDOW_TOKENS,
 };
 use crate::kernels::Kernels;
 use crate::maps::{MapElem, MapScales};
@@ -233,7 +233,9 @@ fn band(p: usize, side: usize) -> u8 {
 #[inline(always)]
 fn exp(x: f32) -> f32 {
     let x = x.max(-87.0);
-    let k = libm::roundf(x * core::f32::consts::LOG2_E);
+    // Round to nearest by adding and subtracting 1.5 * 2^23 (|x log2 e| < 2^22).
+    const ROUND: f32 = 12_582_912.0;
+    let k = (x * core::f32::consts::LOG2_E + ROUND) - ROUND;
     // ln 2 split in two (Cody-Waite) so that r keeps its precision for large k.
     let r = (x - k * 0.693_145_75) - k * 1.428_606_8e-6;
     let p = 1.0
@@ -413,12 +415,16 @@ fn attention<N: Numerics, O: Observer>(
                     1.0 / s_att,
                 );
             }
-            for t in 0..n {
-                let row = &mut bufs.row[..dim];
-                for (r, k) in row.iter_mut().zip(&bufs.window_out[t * dim..][..dim]) {
-                    *r = N::from_kernel(*k, s_att);
+            // The attention output exists only as kernel input; rebuild f32
+            // rows for observers that look at it.
+            if O::OBSERVES_VALUES {
+                for t in 0..n {
+                    let row = &mut bufs.row[..dim];
+                    for (r, k) in row.iter_mut().zip(&bufs.window_out[t * dim..][..dim]) {
+                        *r = N::from_kernel(*k, s_att);
+                    }
+                    ctx.obs.observe(pt(BlockSite::Attention), token[t], row);
                 }
-                ctx.obs.observe(pt(BlockSite::Attention), token[t], row);
             }
             let mut start = 0;
             while start < n {
@@ -930,6 +936,54 @@ fn encoder_decoder<N: Numerics, O: Observer>(
     }
 }
 
+/// The final LayerNorm (`up.norm`) with the four 1x1 heads folded into it:
+/// `head_j . (g * norm(x) + b) = (head_j * g) . norm(x) + head_j . b`, and
+/// `norm(x) = (x - mean) / std`, so each pixel needs only its sums and four
+/// dot products with `x`, never the normalised row.
+struct FoldedHeads {
+    /// `head_j * g`, 4 x C.
+    weights: [[f32; MAX_EMBED_DIM]; 4],
+    /// `sum_c head_j[c] * g[c]`.
+    weight_sums: [f32; 4],
+    /// `head_j . b`.
+    offsets: [f32; 4],
+    c: usize,
+}
+
+impl FoldedHeads {
+    fn new(norm: &Norm<'_>, heads: &[f32], c: usize) -> Self {
+        let mut f = Self {
+            weights: [[0.0; MAX_EMBED_DIM]; 4],
+            weight_sums: [0.0; 4],
+            offsets: [0.0; 4],
+            c,
+        };
+        for j in 0..4 {
+            let head = &heads[j * c..(j + 1) * c];
+            for k in 0..c {
+                f.weights[j][k] = head[k] * norm.gain[k];
+            }
+            f.weight_sums[j] = f.weights[j][..c].iter().sum();
+            f.offsets[j] = dot(head, norm.bias);
+        }
+        f
+    }
+
+    /// The four head outputs of one pixel's pre-norm features `x`.
+    #[inline]
+    fn apply(&self, x: &[f32], eps: f32) -> [f32; 4] {
+        let c = self.c;
+        let n = c as f32;
+        let mean = sum_by(c, |i| x[i]) / n;
+        let var = sum_by(c, |i| (x[i] - mean) * (x[i] - mean)) / n;
+        let inv_std = 1.0 / libm::sqrtf(var + eps);
+        core::array::from_fn(|j| {
+            let w = &self.weights[j][..c];
+            inv_std * (dot(x, w) - mean * self.weight_sums[j]) + self.offsets[j]
+        })
+    }
+}
+
 /// The decoder's `norm_up`, the final x4 expand, its LayerNorm and the four
 /// heads, fused per token, writing the quality, angle and width planes.
 fn heads<N: Numerics, O: Observer>(
@@ -962,7 +1016,7 @@ fn heads<N: Numerics, O: Observer>(
     let c = cfg.embed_dim as usize;
     let n = 16 * c;
     let map = ctx.scales.maps();
-    let head = |j: usize| &net.heads[j * c..(j + 1) * c];
+    let folded = FoldedHeads::new(&net.up.norm, net.heads, c);
     let tokens = GRID * GRID;
     let mut start = 0;
     while start < tokens {
@@ -988,15 +1042,7 @@ fn heads<N: Numerics, O: Observer>(
         for r in 0..m {
             for q in 0..16 {
                 let p = 16 * (start + r) + q;
-                let row = &mut row[..c];
-                row.copy_from_slice(&out[r * n + q * c..][..c]);
-                layer_norm(row, &net.up.norm, ctx.eps);
-                let v = [
-                    dot(row, head(0)),
-                    dot(row, head(1)),
-                    dot(row, head(2)),
-                    dot(row, head(3)),
-                ];
+                let v = folded.apply(&out[r * n + q * c..][..c], ctx.eps);
                 for (j, value) in v.iter().enumerate() {
                     ctx.obs
                         .observe(Point::Head(j as u8), p, core::slice::from_ref(value));

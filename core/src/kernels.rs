@@ -559,6 +559,71 @@ mod x86_vnni {
     const R: usize = 4;
     const C: usize = 4;
 
+    /// The lane sums of 16 vectors: `out[i] = sum(v[i])`.
+    #[inline(always)]
+    fn reduce16(v: [__m512i; 16]) -> [i32; 16] {
+        // SAFETY: only called from functions compiled with AVX-512 F enabled.
+        unsafe {
+            // 16 -> 8: within each 128-bit lane, pairs (2i, 2i+1) interleave.
+            let l1: [__m512i; 8] = core::array::from_fn(|i| {
+                let (a, b) = (v[2 * i], v[2 * i + 1]);
+                _mm512_add_epi32(_mm512_unpacklo_epi32(a, b), _mm512_unpackhi_epi32(a, b))
+            });
+            // 8 -> 4: each 128-bit lane now holds partial sums of four vectors.
+            let l2: [__m512i; 4] = core::array::from_fn(|i| {
+                let (a, b) = (l1[2 * i], l1[2 * i + 1]);
+                _mm512_add_epi32(_mm512_unpacklo_epi64(a, b), _mm512_unpackhi_epi64(a, b))
+            });
+            // 4 -> 2 -> 1: add the 128-bit lanes pairwise.
+            let l3: [__m512i; 2] = core::array::from_fn(|i| {
+                let (a, b) = (l2[2 * i], l2[2 * i + 1]);
+                _mm512_add_epi32(
+                    _mm512_shuffle_i32x4(a, b, 0b10_00_10_00),
+                    _mm512_shuffle_i32x4(a, b, 0b11_01_11_01),
+                )
+            });
+            let (a, b) = (l3[0], l3[1]);
+            let l4 = _mm512_add_epi32(
+                _mm512_shuffle_i32x4(a, b, 0b10_00_10_00),
+                _mm512_shuffle_i32x4(a, b, 0b11_01_11_01),
+            );
+            let mut lanes = [0i32; 16];
+            _mm512_storeu_si512(lanes.as_mut_ptr().cast(), l4);
+            // Lane j of the result holds the sum of vector PERM[j].
+            let mut out = [0i32; 16];
+            for (j, &src) in REDUCE16_ORDER.iter().enumerate() {
+                out[src] = lanes[j];
+            }
+            out
+        }
+    }
+
+    /// Which input vector's sum [`reduce16`]'s tree leaves in each lane.
+    const REDUCE16_ORDER: [usize; 16] = reduce16_order();
+
+    /// Follows the tree of [`reduce16`] symbolically.
+    const fn reduce16_order() -> [usize; 16] {
+        // After level 1 (unpack 32-bit), within a 128-bit lane of l1[i]:
+        // elements are [v2i, v2i+1, v2i, v2i+1] partials. After level 2
+        // (unpack 64-bit of l1[2i], l1[2i+1]): [v4i, v4i+1, v4i+2, v4i+3].
+        // Level 3 combines l2[2i], l2[2i+1] lanes so that 128-bit lane q of
+        // l3[i] holds vectors of l2[2i + q / 2]; level 4 likewise across l3.
+        let mut order = [0usize; 16];
+        let mut lane = 0;
+        while lane < 4 {
+            // Result 128-bit lane `lane` of l4 comes from l3[lane / 2], whose
+            // 128-bit lane (lane % 2) * 2 .. holds l2[2 * (lane / 2) + lane % 2].
+            let l2_index = 2 * (lane / 2) + lane % 2;
+            let mut e = 0;
+            while e < 4 {
+                order[lane * 4 + e] = 4 * l2_index + e;
+                e += 1;
+            }
+            lane += 1;
+        }
+        order
+    }
+
     /// # Safety
     /// AVX-512 F, BW and VNNI must be available; each pointer valid for `k` reads.
     #[inline(always)]
@@ -591,6 +656,20 @@ mod x86_vnni {
                 p += 64;
             }
             let mut out = [[0i32; CC]; RR];
+            if RR == 4 && CC == 4 {
+                // Full block: subtract the offset correction lane-wise, then
+                // reduce the 16 accumulators together (a transpose tree, about
+                // 3 instructions per sum instead of 9).
+                let sums = reduce16(core::array::from_fn(|i| {
+                    _mm512_sub_epi32(acc[i / 4][i % 4], corr[i % 4])
+                }));
+                for r in 0..RR {
+                    for c in 0..CC {
+                        out[r][c] = sums[r * 4 + c];
+                    }
+                }
+                return out;
+            }
             for c in 0..CC {
                 let bias = _mm512_reduce_add_epi32(corr[c]);
                 for r in 0..RR {

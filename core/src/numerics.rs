@@ -224,7 +224,19 @@ impl Numerics for Int8 {
         act
     }
     fn row_scale(row: &[f32]) -> f32 {
-        let max = row.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        // Eight running maxima, so that the loop vectorises.
+        let mut lanes = [0.0f32; 8];
+        let mut chunks = row.chunks_exact(8);
+        for chunk in &mut chunks {
+            for (m, v) in lanes.iter_mut().zip(chunk) {
+                *m = m.max(v.abs());
+            }
+        }
+        let tail = chunks
+            .remainder()
+            .iter()
+            .fold(0.0f32, |m, v| m.max(v.abs()));
+        let max = lanes.iter().fold(tail, |m, v| m.max(*v));
         if max > 0.0 {
             max / 127.0
         } else {

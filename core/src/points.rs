@@ -225,6 +225,10 @@ pub enum Phase {
 /// flat element) at which `values` start in the reference's row-major layout:
 /// token tensors are `(L, C)`, so `values` is one token's channels.
 pub trait Observer {
+    /// Whether [`Observer::observe`] does anything; the engine skips work
+    /// done only to report values when it does not.
+    const OBSERVES_VALUES: bool = true;
+
     /// Called once per token (or contiguous run) of every activation point.
     #[inline(always)]
     fn observe(&mut self, point: Point, index: usize, values: &[f32]) {
@@ -239,7 +243,9 @@ pub trait Observer {
 }
 
 /// The observer that ignores everything; compiles away.
-impl Observer for () {}
+impl Observer for () {
+    const OBSERVES_VALUES: bool = false;
+}
 
 #[cfg(test)]
 mod tests {

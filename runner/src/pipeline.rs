@@ -278,6 +278,8 @@ struct StageTimer {
 }
 
 impl Observer for StageTimer {
+    const OBSERVES_VALUES: bool = false;
+
     fn stage_done(&mut self, phase: Phase) {
         let now = Instant::now();
         self.stages.push((phase, now - self.last));
