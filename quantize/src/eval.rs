@@ -203,7 +203,7 @@ pub fn evaluate(
             .collect();
         let mut engines = Vec::with_capacity(views.len());
         for (model, arena) in views.iter().zip(arenas.iter_mut()) {
-                        engines.push(Engine::new(model, arena).map_err(|e| anyhow!("{e}"))?);
+            engines.push(Engine::new(model, arena).map_err(|e| anyhow!("{e}"))?);
         }
         while !failed.load(Ordering::Relaxed) {
             let i = next.fetch_add(1, Ordering::Relaxed);

@@ -20,7 +20,12 @@ const INT8_MAX_PIXELS: f32 = 3.0;
 const INT8_MAX_ANGLE: f32 = 0.1;
 
 fn samples(folder: &str) -> Vec<String> {
-    meta(folder)["samples"].as_object().unwrap().keys().cloned().collect()
+    meta(folder)["samples"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .cloned()
+        .collect()
 }
 
 fn fixtures(folder: &str, sample: &str) -> std::collections::HashMap<String, Fixture> {
@@ -32,7 +37,11 @@ fn top1(model: &Model<'_>, input: &[f32]) -> Option<Grasp> {
     let mut engine = Engine::new(model, &mut arena).unwrap();
     engine.set_input(input).unwrap();
     engine.infer().unwrap();
-    engine.detect::<1>(&PostParams::default()).unwrap().first().copied()
+    engine
+        .detect::<1>(&PostParams::default())
+        .unwrap()
+        .first()
+        .copied()
 }
 
 fn cosine(a: &[f32], b: &[f32]) -> f64 {
@@ -52,7 +61,11 @@ fn angle_diff(a: f32, b: f32) -> f32 {
 
 #[test]
 fn fp16_heads_stay_within_tolerance() {
-    for folder in ["random_c24_rgbd", "trained_c48_d_cornell01", "trained_c24_d_cornell01"] {
+    for folder in [
+        "random_c24_rgbd",
+        "trained_c48_d_cornell01",
+        "trained_c24_d_cornell01",
+    ] {
         let f32_blob = blob(folder, Precision::F32, None);
         let f16_blob = blob(folder, Precision::F16, None);
         let f32_model = Model::from_bytes(f32_blob.as_bytes()).unwrap();
@@ -64,11 +77,21 @@ fn fp16_heads_stay_within_tolerance() {
             for head in HEADS {
                 let err = max_abs(&rec.tensors[head], &fx[head].data);
                 println!("fp16 {folder}/{sample} {head}: max abs err {err:.3e}");
-                assert!(err <= F16_HEAD_TOL, "fp16 {folder}/{sample} {head}: {err:.3e}");
+                assert!(
+                    err <= F16_HEAD_TOL,
+                    "fp16 {folder}/{sample} {head}: {err:.3e}"
+                );
             }
-            let (a, b) = (top1(&f32_model, &fx["input"].data), top1(&f16_model, &fx["input"].data));
+            let (a, b) = (
+                top1(&f32_model, &fx["input"].data),
+                top1(&f16_model, &fx["input"].data),
+            );
             let (a, b) = (a.expect("f32 grasp"), b.expect("fp16 grasp"));
-            assert_eq!((a.row, a.col), (b.row, b.col), "fp16 {folder}/{sample}: top-1 pixel");
+            assert_eq!(
+                (a.row, a.col),
+                (b.row, b.col),
+                "fp16 {folder}/{sample}: top-1 pixel"
+            );
         }
     }
 }
@@ -78,7 +101,8 @@ fn minmax_int8(folder: &str, inputs: &[Vec<f32>]) -> AlignedBlob {
     let f32_blob = blob(folder, Precision::F32, None);
     let model = Model::from_bytes(f32_blob.as_bytes()).unwrap();
     let mut cal = Calibrator::default();
-    cal.observe_inputs(&model, inputs.iter().map(Vec::as_slice)).unwrap();
+    cal.observe_inputs(&model, inputs.iter().map(Vec::as_slice))
+        .unwrap();
     blob(folder, Precision::Int8, Some(&cal.scales(Method::MinMax)))
 }
 
@@ -112,7 +136,10 @@ fn check_int8(folder: &str, calibration: &[Vec<f32>], check_grasps: bool) {
         for head in HEADS {
             let c = cosine(&rec.tensors[head], &fx[head].data);
             println!("int8 {folder}/{sample} {head}: cosine {c:.5}");
-            assert!(c >= INT8_MIN_COSINE, "int8 {folder}/{sample} {head}: cosine {c:.5}");
+            assert!(
+                c >= INT8_MIN_COSINE,
+                "int8 {folder}/{sample} {head}: cosine {c:.5}"
+            );
         }
         if check_grasps {
             let a = top1(&f32_model, &fx["input"].data).expect("f32 grasp");
@@ -120,7 +147,10 @@ fn check_int8(folder: &str, calibration: &[Vec<f32>], check_grasps: bool) {
             let px = (a.row - b.row).abs().max((a.col - b.col).abs());
             let da = angle_diff(a.angle, b.angle);
             println!("int8 {folder}/{sample}: top-1 off by {px} px, {da:.4} rad");
-            assert!(px <= INT8_MAX_PIXELS && da <= INT8_MAX_ANGLE, "int8 {folder}/{sample}: {px} px, {da} rad");
+            assert!(
+                px <= INT8_MAX_PIXELS && da <= INT8_MAX_ANGLE,
+                "int8 {folder}/{sample}: {px} px, {da} rad"
+            );
         }
     }
 }
