@@ -93,97 +93,59 @@ pub struct F16;
 /// int8 weights and activations.
 pub struct Int8;
 
-impl Numerics for F32 {
-    const PRECISION: Precision = Precision::F32;
-    type Weight = f32;
-    type Act = f32;
-    type KernelIn = f32;
-    type Quality = f32;
-    type Angle = f32;
-    type Width = f32;
+/// The two float precisions differ only in their weight type and kernel.
+macro_rules! float_numerics {
+    ($name:ty, $precision:expr, $weight:ty, $kernel:ident) => {
+        impl Numerics for $name {
+            const PRECISION: Precision = $precision;
+            type Weight = $weight;
+            type Act = f32;
+            type KernelIn = f32;
+            type Quality = f32;
+            type Angle = f32;
+            type Width = f32;
 
-    #[inline(always)]
-    fn store(value: f32, _: f32) -> f32 {
-        value
-    }
-    #[inline(always)]
-    fn load(act: f32, _: f32) -> f32 {
-        act
-    }
-    #[inline(always)]
-    fn to_kernel(value: f32, _: f32) -> f32 {
-        value
-    }
-    #[inline(always)]
-    fn from_kernel(k: f32, _: f32) -> f32 {
-        k
-    }
-    #[inline(always)]
-    fn act_to_kernel(act: f32) -> f32 {
-        act
-    }
-    #[inline(always)]
-    fn row_scale(_: &[f32]) -> f32 {
-        1.0
-    }
-    fn gemm(
-        k: &Kernels,
-        a: &[f32],
-        _: &[f32],
-        m: usize,
-        w: &Matrix<'_, f32>,
-        out: &mut [f32],
-        acc: bool,
-    ) {
-        (k.f32)(a, m, w, out, acc)
-    }
+            #[inline(always)]
+            fn store(value: f32, _: f32) -> f32 {
+                value
+            }
+            #[inline(always)]
+            fn load(act: f32, _: f32) -> f32 {
+                act
+            }
+            #[inline(always)]
+            fn to_kernel(value: f32, _: f32) -> f32 {
+                value
+            }
+            #[inline(always)]
+            fn from_kernel(k: f32, _: f32) -> f32 {
+                k
+            }
+            #[inline(always)]
+            fn act_to_kernel(act: f32) -> f32 {
+                act
+            }
+            #[inline(always)]
+            fn row_scale(_: &[f32]) -> f32 {
+                1.0
+            }
+            fn gemm(
+                k: &Kernels,
+                a: &[f32],
+                _: &[f32],
+                m: usize,
+                w: &Matrix<'_, $weight>,
+                out: &mut [f32],
+                acc: bool,
+            ) {
+                (k.$kernel)(a, m, w, out, acc)
+            }
+        }
+    };
 }
 
-impl Numerics for F16 {
-    const PRECISION: Precision = Precision::F16;
-    type Weight = f16;
-    type Act = f32;
-    type KernelIn = f32;
-    type Quality = f32;
-    type Angle = f32;
-    type Width = f32;
-
-    #[inline(always)]
-    fn store(value: f32, _: f32) -> f32 {
-        value
-    }
-    #[inline(always)]
-    fn load(act: f32, _: f32) -> f32 {
-        act
-    }
-    #[inline(always)]
-    fn to_kernel(value: f32, _: f32) -> f32 {
-        value
-    }
-    #[inline(always)]
-    fn from_kernel(k: f32, _: f32) -> f32 {
-        k
-    }
-    #[inline(always)]
-    fn act_to_kernel(act: f32) -> f32 {
-        act
-    }
-    #[inline(always)]
-    fn row_scale(_: &[f32]) -> f32 {
-        1.0
-    }
-    fn gemm(
-        k: &Kernels,
-        a: &[f32],
-        _: &[f32],
-        m: usize,
-        w: &Matrix<'_, f16>,
-        out: &mut [f32],
-        acc: bool,
-    ) {
-        (k.f16)(a, m, w, out, acc)
-    }
-}
+float_numerics!(F32, Precision::F32, f32, f32);
+float_numerics!(F16, Precision::F16, f16, f16);
 
 /// Symmetric int8 quantisation: `round(value / scale)` clamped to ±127.
 #[inline(always)]
