@@ -27,13 +27,15 @@ fn coordinate(token: &str, line: usize) -> Result<Option<f32>, AnnotationError> 
     if v.is_nan() {
         return Ok(None);
     }
-    if !v.is_finite() {
+    // Finite as f64 is not enough: values beyond f32's range become infinite.
+    let rounded = v.round_ties_even() as f32;
+    if !rounded.is_finite() {
         return Err(AnnotationError {
             line,
             kind: AnnotationErrorKind::NotFinite(token.chars().take(40).collect()),
         });
     }
-    Ok(Some(v.round_ties_even() as f32))
+    Ok(Some(rounded))
 }
 
 /// Parses a Cornell `pcdXXXXcpos.txt` (or `cneg`) file: four lines of `x y` per rectangle.
@@ -272,5 +274,20 @@ mod tests {
         let r = [[[1.0, 1.0], [2.0, 2.0], [2.0, 2.0], [2.0, 2.0]]];
         assert_eq!(crop_centre(&r), Some((1, 1)));
         assert_eq!(crop_centre(&[]), None);
+    }
+}
+
+#[cfg(test)]
+mod range_tests {
+    use super::*;
+
+    #[test]
+    fn coordinates_beyond_f32_range_are_rejected() {
+        // Finite as f64, infinite as f32 (found by the cornell_annotations fuzz target).
+        let huge = format!("7{}", "7".repeat(46));
+        let e = coordinate(&huge, 3).unwrap_err();
+        assert_eq!(e.line, 3);
+        assert!(matches!(e.kind, AnnotationErrorKind::NotFinite(_)));
+        assert_eq!(coordinate("12.5", 1).unwrap(), Some(12.0));
     }
 }
