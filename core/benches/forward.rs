@@ -76,16 +76,6 @@ fn random_blob(cfg: &ModelConfig, precision: Precision) -> (Vec<u128>, usize) {
     (words, len)
 }
 
-/// The portable kernels and, where CPUID finds better ones, those.
-fn kernel_sets() -> Vec<Kernels> {
-    let best = Kernels::detect();
-    if best.name == Kernels::PORTABLE.name {
-        vec![best]
-    } else {
-        vec![Kernels::PORTABLE, best]
-    }
-}
-
 fn forward(c: &mut Criterion) {
     let mut group = c.benchmark_group("forward");
     group.sample_size(10);
@@ -97,7 +87,7 @@ fn forward(c: &mut Criterion) {
             let input: Vec<f32> = (0..MAP_PIXELS)
                 .map(|i| ((i % 224) as f32 / 112.0) - 1.0)
                 .collect();
-            for kernels in kernel_sets() {
+            for kernels in Kernels::supported() {
                 let mut engine = Engine::new(&model, &mut arena).unwrap();
                 engine.set_kernels(kernels);
                 engine.set_input(&input).unwrap();

@@ -298,7 +298,7 @@ impl<'a> Blob<'a> {
             bytes: self.bytes,
             table: self.table,
             remaining: self.header.tensor_count,
-            index: 0,
+
             next_free: self.data_start,
             data_start: self.data_start,
             data_end: self.bytes.len() - CRC_LEN,
@@ -311,18 +311,13 @@ pub struct TensorReader<'a> {
     bytes: &'a [u8],
     table: &'a [u8],
     remaining: u32,
-    index: u16,
+
     next_free: usize,
     data_start: usize,
     data_end: usize,
 }
 
 impl<'a> TensorReader<'a> {
-    /// Position of the next entry in the table.
-    pub fn index(&self) -> u16 {
-        self.index
-    }
-
     /// Entries not yet read.
     pub fn remaining(&self) -> u32 {
         self.remaining
@@ -360,7 +355,7 @@ impl<'a> TensorReader<'a> {
         }
         self.next_free = end;
         self.remaining -= 1;
-        self.index += 1;
+
         Ok((entry, &self.bytes[offset..end]))
     }
 }

@@ -4,7 +4,7 @@
 use half::f16;
 
 use crate::blob::{Blob, BlobError, Header, Precision};
-use crate::config::{ModelConfig, IMAGE_SIZE, MAP_PIXELS};
+use crate::config::{ModelConfig, MAP_PIXELS};
 use crate::forward::{self, carve, typed, Ctx, Scales};
 use crate::grasp::Grasp;
 use crate::kernels::Kernels;
@@ -386,9 +386,6 @@ impl<'m, 'a> Engine<'m, 'a> {
         })
     }
 }
-
-/// Side of the output planes.
-pub const MAP_SIDE: usize = IMAGE_SIZE;
 
 fn store_planes<N: Numerics>(
     input: &mut [N::Act],

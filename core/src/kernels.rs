@@ -245,6 +245,28 @@ fn gemm_i8_portable(a: &[i8], s: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut
     gemm_i8_body(a, s, m, w, out, acc)
 }
 
+/// Runs `block(i, rows, col, cols)` over tiles of `R` input rows by `C` weight
+/// rows, the last ones in each direction smaller.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn tiles<const R: usize, const C: usize>(
+    m: usize,
+    n: usize,
+    mut block: impl FnMut(usize, usize, usize, usize),
+) {
+    let mut col = 0;
+    while col < n {
+        let cc = C.min(n - col);
+        let mut i = 0;
+        while i < m {
+            let rr = R.min(m - i);
+            block(i, rr, col, cc);
+            i += rr;
+        }
+        col += cc;
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     //! AVX2 micro-kernels: blocks of 4 input rows x 2 weight rows, reduction
@@ -385,22 +407,6 @@ mod x86 {
         a.len() >= m * k && out.len() >= m * n && (n == 0 || w.data.len() >= (n - 1) * w.stride + k)
     }
 
-    /// Runs `block` over 4x2 tiles of (input rows, weight rows) and the edges.
-    #[inline(always)]
-    fn tiles(m: usize, n: usize, mut block: impl FnMut(usize, usize, usize, usize)) {
-        let mut col = 0;
-        while col < n {
-            let cc = C.min(n - col);
-            let mut i = 0;
-            while i < m {
-                let rr = R.min(m - i);
-                block(i, rr, col, cc);
-                i += rr;
-            }
-            col += cc;
-        }
-    }
-
     #[target_feature(enable = "avx2,fma")]
     unsafe fn gemm_i8_avx2(
         a: &[i8],
@@ -414,7 +420,7 @@ mod x86 {
             return gemm_i8_body(a, s, m, w, out, acc);
         }
         let (k, n) = (w.cols, w.rows);
-        tiles(m, n, |i, rr, col, cc| {
+        tiles::<R, C>(m, n, |i, rr, col, cc| {
             macro_rules! dot {
                 ($r:literal, $c:literal) => {
                     || {
@@ -462,7 +468,7 @@ mod x86 {
         load1: impl Fn(W) -> f32 + Copy,
     ) {
         let (k, n) = (w.cols, w.rows);
-        tiles(m, n, |i, rr, col, cc| {
+        tiles::<R, C>(m, n, |i, rr, col, cc| {
             macro_rules! dot {
                 ($r:literal, $c:literal) => {
                     || {
@@ -683,53 +689,45 @@ mod x86_vnni {
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
     unsafe fn gemm(a: &[i8], s: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut [f32], acc: bool) {
         let (k, n) = (w.cols, w.rows);
-        let mut col = 0;
-        while col < n {
-            let cc = C.min(n - col);
-            let mut i = 0;
-            while i < m {
-                let rr = R.min(m - i);
-                macro_rules! block {
-                    ($r:literal, $c:literal) => {{
-                        // SAFETY: `i8_entry` checked that rows i..i+rr of `a` and weight
-                        // rows col..col+cc hold k elements; the features are enabled.
-                        let sums = unsafe {
-                            dot::<$r, $c>(
-                                core::array::from_fn(|r| a.as_ptr().add((i + r) * k)),
-                                core::array::from_fn(|c| w.data.as_ptr().add((col + c) * w.stride)),
-                                k,
-                            )
-                        };
-                        for r in 0..$r {
-                            for c in 0..$c {
-                                let v = sums[r][c] as f32 * (s[i + r] * w.scales[col + c]);
-                                write(&mut out[(i + r) * n + col + c], v, acc);
-                            }
+        tiles::<R, C>(m, n, |i, rr, col, cc| {
+            macro_rules! block {
+                ($r:literal, $c:literal) => {{
+                    // SAFETY: `i8_entry` checked that rows i..i+rr of `a` and weight
+                    // rows col..col+cc hold k elements; the features are enabled.
+                    let sums = unsafe {
+                        dot::<$r, $c>(
+                            core::array::from_fn(|r| a.as_ptr().add((i + r) * k)),
+                            core::array::from_fn(|c| w.data.as_ptr().add((col + c) * w.stride)),
+                            k,
+                        )
+                    };
+                    for r in 0..$r {
+                        for c in 0..$c {
+                            let v = sums[r][c] as f32 * (s[i + r] * w.scales[col + c]);
+                            write(&mut out[(i + r) * n + col + c], v, acc);
                         }
-                    }};
-                }
-                match (rr, cc) {
-                    (4, 4) => block!(4, 4),
-                    (4, 3) => block!(4, 3),
-                    (4, 2) => block!(4, 2),
-                    (4, _) => block!(4, 1),
-                    (3, 4) => block!(3, 4),
-                    (3, 3) => block!(3, 3),
-                    (3, 2) => block!(3, 2),
-                    (3, _) => block!(3, 1),
-                    (2, 4) => block!(2, 4),
-                    (2, 3) => block!(2, 3),
-                    (2, 2) => block!(2, 2),
-                    (2, _) => block!(2, 1),
-                    (_, 4) => block!(1, 4),
-                    (_, 3) => block!(1, 3),
-                    (_, 2) => block!(1, 2),
-                    _ => block!(1, 1),
-                }
-                i += rr;
+                    }
+                }};
             }
-            col += cc;
-        }
+            match (rr, cc) {
+                (4, 4) => block!(4, 4),
+                (4, 3) => block!(4, 3),
+                (4, 2) => block!(4, 2),
+                (4, _) => block!(4, 1),
+                (3, 4) => block!(3, 4),
+                (3, 3) => block!(3, 3),
+                (3, 2) => block!(3, 2),
+                (3, _) => block!(3, 1),
+                (2, 4) => block!(2, 4),
+                (2, 3) => block!(2, 3),
+                (2, 2) => block!(2, 2),
+                (2, _) => block!(2, 1),
+                (_, 4) => block!(1, 4),
+                (_, 3) => block!(1, 3),
+                (_, 2) => block!(1, 2),
+                _ => block!(1, 1),
+            }
+        });
     }
 
     pub(super) fn i8_entry(
@@ -784,6 +782,23 @@ impl Kernels {
             i8: x86_vnni::i8_entry,
             ..unsafe { Self::x86_avx2_unchecked() }
         }
+    }
+
+    /// Every kernel set this CPU runs, portable first and fastest last (for
+    /// benchmarks and tests that compare them).
+    pub fn supported() -> heapless::Vec<Self, 3> {
+        let f = x86_features();
+        let mut sets = heapless::Vec::new();
+        let _ = sets.push(Self::PORTABLE);
+        if f.avx2 {
+            // SAFETY: CPUID and XGETBV report AVX2, FMA and F16C with YMM state saved.
+            let _ = sets.push(unsafe { Self::x86_avx2_unchecked() });
+            if f.avx512_vnni {
+                // SAFETY: as above, plus AVX-512 F/BW/VNNI with ZMM state saved.
+                let _ = sets.push(unsafe { Self::x86_avx512_vnni_unchecked() });
+            }
+        }
+        sets
     }
 
     /// The fastest kernels this CPU runs, found with CPUID (no `std` needed).
@@ -842,6 +857,13 @@ impl Kernels {
     pub fn detect() -> Self {
         Self::PORTABLE
     }
+
+    /// Every kernel set this target runs: the portable one.
+    pub fn supported() -> heapless::Vec<Self, 3> {
+        let mut sets = heapless::Vec::new();
+        let _ = sets.push(Self::PORTABLE);
+        sets
+    }
 }
 
 #[cfg(test)]
@@ -859,23 +881,8 @@ mod tests {
         })
     }
 
-    /// Every kernel set this machine supports.
     fn kernel_sets() -> impl Iterator<Item = Kernels> {
-        let mut sets = heapless::Vec::<Kernels, 3>::new();
-        let _ = sets.push(Kernels::PORTABLE);
-        #[cfg(target_arch = "x86_64")]
-        {
-            let f = x86_features();
-            if f.avx2 {
-                // SAFETY: CPUID reported AVX2, FMA and F16C.
-                let _ = sets.push(unsafe { Kernels::x86_avx2_unchecked() });
-            }
-            if f.avx2 && f.avx512_vnni {
-                // SAFETY: CPUID reported AVX-512 F/BW/VNNI too.
-                let _ = sets.push(unsafe { Kernels::x86_avx512_vnni_unchecked() });
-            }
-        }
-        sets.into_iter()
+        Kernels::supported().into_iter()
     }
 
     /// Shapes around the block sizes (4 rows x 2 columns) and lane widths (8, 16).

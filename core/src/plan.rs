@@ -268,11 +268,6 @@ impl MemoryPlan {
         self.width.end() - self.quality.offset
     }
 
-    /// Bytes of the layer scratch.
-    pub const fn layer_scratch_bytes(&self) -> usize {
-        self.layer.tile_out.end() - self.layer.row.offset
-    }
-
     /// What each phase of a frame holds, in bytes: `(phase, buffer, bytes)`.
     /// The arena is the largest phase total ([`MemoryPlan::working_bytes`]).
     pub fn breakdown(&self) -> [(&'static str, &'static str, usize); 12] {

@@ -34,10 +34,8 @@ use crate::camera::{CameraGrasp, Intrinsics};
 use crate::frame::{DepthImage, FrameError, RgbImage};
 use crate::sim::grasp::robust_depth;
 
-/// Side of the network input and output maps.
-pub const MAP_SIDE: usize = tfgrasp_core::config::IMAGE_SIZE;
-/// Pixels of one output map.
-pub const MAP_PIXELS: usize = MAP_SIDE * MAP_SIDE;
+/// Side of the network input and output maps, and pixels of one map (the core's constants).
+pub use tfgrasp_core::config::{IMAGE_SIZE as MAP_SIDE, MAP_PIXELS};
 /// Most grasps one frame can return (the reference's peak spacing of 20 px
 /// leaves room for at most 81 in a 224x224 map; 64 is plenty).
 pub const MAX_GRASPS: usize = 64;
@@ -126,27 +124,7 @@ pub fn best_kernels() -> Kernels {
 /// x86-64 the AVX2 set and the AVX-512 VNNI set as supported. The last is
 /// [`best_kernels`].
 pub fn kernel_sets() -> Vec<Kernels> {
-    let best = best_kernels();
-    let mut sets = vec![Kernels::PORTABLE];
-    #[cfg(target_arch = "x86_64")]
-    {
-        if best.name != Kernels::PORTABLE.name
-            && std::is_x86_feature_detected!("avx2")
-            && std::is_x86_feature_detected!("fma")
-            && std::is_x86_feature_detected!("f16c")
-        {
-            // SAFETY: `x86_avx2_unchecked` requires AVX2, FMA and F16C, and all
-            // three were just detected on the CPU this process runs on.
-            let avx2 = unsafe { Kernels::x86_avx2_unchecked() };
-            if avx2.name != best.name {
-                sets.push(avx2);
-            }
-        }
-    }
-    if best.name != Kernels::PORTABLE.name {
-        sets.push(best);
-    }
-    sets
+    Kernels::supported().into_iter().collect()
 }
 
 /// What to do with one frame.
