@@ -1,0 +1,89 @@
+"""Image-wise 5-fold cross-validation of a training recipe on the 80 Cornell images.
+
+    python weights/train/cv.py --recipe c24-mix            # every fold not yet done
+    python weights/train/cv.py --recipe c24-mix --folds 1,3  # a subset (a second worker)
+    python weights/train/cv.py --recipe c24-mix --summary    # only print the table
+
+Proceeds fold by fold: a fold with `runs/RECIPE/foldK/result.json` is done; a fold with
+`last.pt` resumes where it stopped. Each fold trains on 64 images (plus the recipe's
+simulated scenes) and is scored on its 16 held-out images with `tfgrasp-quantize eval`
+(f32, top-1, rasterised IoU) on the last checkpoint, never a selected one.
+`runs/RECIPE/summary.json` holds per-fold results and mean / spread over finished folds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import statistics
+import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import train  # noqa: E402
+
+HERE = pathlib.Path(__file__).resolve().parent
+
+# Each recipe is a list of train.py arguments (besides --out and --fold).
+RECIPES = {
+    # Cornell only, the augmentations of data.Augment.
+    "c24-cornell": ["--embed", "24", "--steps", "3000", "--bf16"],
+    # Cornell and 1905 simulated scenes (seeds 1,000,000-1,001,999), half of each batch.
+    "c24-mix": ["--embed", "24", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
+                "--sim-fraction", "0.5"],
+    "c48-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
+                "--sim-fraction", "0.5"],
+}
+
+
+def summary(recipe: str) -> dict:
+    root = HERE / "runs" / recipe
+    per_fold = {}
+    for k in range(train.FOLDS):
+        f = root / f"fold{k}" / "result.json"
+        if f.exists():
+            per_fold[k] = json.loads(f.read_text())
+    accs = [r["accuracy"] for r in per_fold.values()]
+    out = {
+        "recipe": recipe,
+        "args": RECIPES[recipe],
+        "folds_done": sorted(per_fold),
+        "per_fold": per_fold,
+        "mean": statistics.mean(accs) if accs else None,
+        "stdev": statistics.stdev(accs) if len(accs) > 1 else None,
+        "min": min(accs) if accs else None,
+        "max": max(accs) if accs else None,
+    }
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "summary.json").write_text(json.dumps(out, indent=1) + "\n")
+    return out
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--recipe", required=True, choices=sorted(RECIPES))
+    p.add_argument("--folds", default="0,1,2,3,4")
+    p.add_argument("--threads", default="1")
+    p.add_argument("--summary", action="store_true")
+    a = p.parse_args()
+    if not a.summary:
+        for k in [int(f) for f in a.folds.split(",")]:
+            out = HERE / "runs" / a.recipe / f"fold{k}"
+            if (out / "result.json").exists():
+                continue
+            args = train.parser().parse_args(
+                RECIPES[a.recipe] + ["--out", str(out), "--fold", str(k), "--threads", a.threads]
+            )
+            res = train.run(args)
+            (out / "result.json").write_text(json.dumps(res) + "\n")
+            summary(a.recipe)
+    s = summary(a.recipe)
+    for k, r in s["per_fold"].items():
+        print(f"fold {k}: {r['correct']}/{r['images']} = {100 * r['accuracy']:.1f}%")
+    if s["mean"] is not None:
+        sd = f" ± {100 * s['stdev']:.1f}" if s["stdev"] is not None else ""
+        print(f"{a.recipe}: top-1 {100 * s['mean']:.1f}%{sd} (folds {s['folds_done']})")
+
+
+if __name__ == "__main__":
+    main()

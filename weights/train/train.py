@@ -1,0 +1,233 @@
+"""Train TF-Grasp on Cornell-format data (Cornell images plus simulated scenes).
+
+    python weights/train/train.py --out runs/c24-mix-f0 --embed 24 --fold 0 \
+        --sim-scenes 2000 --sim-fraction 0.5 --steps 6000
+
+Resumable: `OUT/last.pt` holds model, optimiser, step and every RNG state, written every
+`--ckpt-every` steps and at the end; running the same command again continues from it
+(the command's arguments are stored and must match). `OUT/model.pt` is the latest
+state_dict alone (what `tfgrasp-quantize convert` takes). `OUT/log.jsonl` gets one line
+per `--log-every` steps (loss, lr, seconds per step) and one per evaluation (held-out
+Cornell top-1, scored by `tfgrasp-quantize eval` itself on the f32 checkpoint).
+
+Data: `--cornell DIR` (the 80 shared images). `--fold K` holds out fold K of an
+image-wise 5-fold split (a fixed shuffle of the sorted ids, see `folds`); `--fold -1`
+trains on every image. Simulated scenes come from `tfgrasp sim --export-dataset` with
+seeds from `--sim-seed` (>= 1,000,000: lower seeds are evaluation scenes), cached in
+`--sim-cache`. Recipe: AdamW, linear warm-up then cosine decay, gradient-norm clip 1,
+squared error per map weighted by 1 + 10 x quality target (the authors' recipe).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pathlib
+import random
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+import data  # noqa: E402
+import model  # noqa: E402
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+SHARED = pathlib.Path(os.environ.get("TFGRASP_SHARED", REPO.parent / "shared"))
+MIN_TRAIN_SEED = 1_000_000
+FOLDS = 5
+
+
+def folds(ids: list[str], k: int) -> list[str]:
+    """Held-out ids of fold k: a fixed (seed 0) shuffle of the sorted ids, every 5th."""
+    order = sorted(ids)
+    random.Random(0).shuffle(order)
+    return sorted(order[k::FOLDS])
+
+
+def tool(name: str) -> pathlib.Path:
+    """A release binary of the workspace (built on demand)."""
+    path = REPO / "target" / "release" / name
+    if not path.exists():
+        subprocess.run(["cargo", "build", "--release", "--bin", name], cwd=REPO, check=True)
+    return path
+
+
+def sim_dataset(cache: pathlib.Path, seed: int, scenes: int) -> pathlib.Path:
+    """The exported scenes of seeds seed..seed+scenes-1, exported once into `cache`."""
+    if seed < MIN_TRAIN_SEED:
+        raise SystemExit(f"--sim-seed {seed}: seeds below {MIN_TRAIN_SEED} are evaluation scenes")
+    out = cache / f"sim_{seed}_{scenes}"
+    if not (out / "DONE").exists():
+        out.mkdir(parents=True, exist_ok=True)
+        cmd = [str(tool("tfgrasp")), "sim", "--export-dataset", str(out), "--seed", str(seed),
+               "--scenes", str(scenes)]
+        subprocess.run(cmd, check=True)
+        (out / "DONE").write_text(" ".join(cmd) + "\n")
+    return out
+
+
+def evaluate(state_dict: dict, ids: list[str], cornell: pathlib.Path) -> dict:
+    """Top-1 of `tfgrasp-quantize eval` (f32, rasterised IoU) on the given Cornell ids."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = pathlib.Path(tmp)
+        for sid in ids:
+            for f in cornell.glob(f"**/{sid}*"):
+                os.symlink(f.resolve(), tmp / f.name)
+        ckpt = tmp / "ckpt.pt"
+        torch.save(state_dict, ckpt)
+        res = subprocess.run(
+            [str(tool("tfgrasp-quantize")), "eval", str(ckpt), "--dataset", f"cornell:{tmp}",
+             "--json", "--jobs", "1"],
+            check=True, capture_output=True, text=True,
+        )
+    rep = json.loads(res.stdout)
+    return {"images": rep["images"], "correct": rep["correct"], "accuracy": rep["accuracy"]}
+
+
+def lr_at(step: int, args) -> float:
+    if step < args.warmup:
+        return args.lr * (step + 1) / args.warmup
+    t = (step - args.warmup) / max(1, args.steps - args.warmup)
+    return args.lr * (args.min_lr_ratio + (1 - args.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def loss_fn(pred, tgt):
+    w = 1 + 10 * tgt[:, 0:1]
+    return sum(((p - tgt[:, i : i + 1]) ** 2 * w).mean() for i, p in enumerate(pred))
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--out", required=True, type=pathlib.Path)
+    p.add_argument("--embed", type=int, default=24)
+    p.add_argument("--cornell", type=pathlib.Path, default=SHARED / "data" / "cornell")
+    p.add_argument("--fold", type=int, default=-1, help="held-out fold 0-4, -1 for none")
+    p.add_argument("--sim-scenes", type=int, default=0)
+    p.add_argument("--sim-seed", type=int, default=MIN_TRAIN_SEED)
+    p.add_argument("--sim-fraction", type=float, default=0.5,
+                   help="share of each batch drawn from the simulated scenes")
+    p.add_argument("--sim-cache", type=pathlib.Path, default=REPO / "weights" / "train" / "cache")
+    p.add_argument("--steps", type=int, default=6000)
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--min-lr-ratio", type=float, default=0.02)
+    p.add_argument("--warmup", type=int, default=200)
+    p.add_argument("--weight-decay", type=float, default=0.01)
+    p.add_argument("--zoom", type=float, nargs=2, default=(0.8, 1.25))
+    p.add_argument("--shift", type=float, default=40.0)
+    p.add_argument("--noise", type=float, default=0.002)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--bf16", action="store_true",
+                   help="bfloat16 autocast for the forward pass (weights and optimiser stay f32)")
+    p.add_argument("--log-every", type=int, default=25)
+    p.add_argument("--ckpt-every", type=int, default=200)
+    p.add_argument("--eval-every", type=int, default=500)
+    return p
+
+
+RESUME_KEYS = ("embed", "fold", "sim_scenes", "sim_seed", "sim_fraction", "steps", "batch",
+               "lr", "min_lr_ratio", "warmup", "weight_decay", "zoom", "shift", "noise", "seed",
+               "bf16")
+
+
+def run(args) -> dict:
+    """Trains to `args.steps` (resuming), returns the final held-out evaluation (or {})."""
+    torch.set_num_threads(args.threads)
+    args.out.mkdir(parents=True, exist_ok=True)
+    all_ids = sorted(s.id for s in data.load_dir(args.cornell))
+    held = folds(all_ids, args.fold) if args.fold >= 0 else []
+    train_ids = set(all_ids) - set(held)
+    cornell = data.load_dir(args.cornell, train_ids)
+    sim = []
+    if args.sim_scenes:
+        sim = data.load_dir(sim_dataset(args.sim_cache, args.sim_seed, args.sim_scenes))
+    aug = data.Augment(zoom=tuple(args.zoom), shift=args.shift, noise=args.noise)
+
+    net = model.TFGrasp(in_chans=1, embed_dim=args.embed)
+    opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    rng = np.random.default_rng(args.seed)
+    torch.manual_seed(args.seed)
+    step = 0
+    last = args.out / "last.pt"
+    config = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(args).items()
+              if k in RESUME_KEYS}
+    if last.exists():
+        ck = torch.load(last, map_location="cpu", weights_only=False)
+        if ck["config"] != config:
+            diff = {k: (ck["config"].get(k), v) for k, v in config.items() if ck["config"].get(k) != v}
+            raise SystemExit(f"{last} was written with other arguments: {diff}")
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        step = ck["step"]
+        rng.bit_generator.state = ck["numpy_rng"]
+        torch.set_rng_state(ck["torch_rng"])
+    log = open(args.out / "log.jsonl", "a")
+
+    def emit(rec):
+        log.write(json.dumps(rec) + "\n")
+        log.flush()
+
+    def save():
+        tmp = last.with_suffix(".tmp")
+        torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                    "numpy_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                    "config": config}, tmp)
+        os.replace(tmp, last)
+        tmp = args.out / "model.tmp"
+        torch.save(net.state_dict(), tmp)
+        os.replace(tmp, args.out / "model.pt")
+
+    if step == 0:
+        emit({"event": "start", "config": config, "train_cornell": len(cornell),
+              "sim": len(sim), "held_out": held})
+    net.train()
+    acc_loss, acc_n, t0 = 0.0, 0, time.time()
+    result = {}
+    while step < args.steps:
+        n_sim = int(rng.binomial(args.batch, args.sim_fraction)) if sim else 0
+        picks = [sim[i] for i in rng.integers(0, len(sim), n_sim)] if n_sim else []
+        picks += [cornell[i] for i in rng.integers(0, len(cornell), args.batch - n_sim)]
+        views = [data.view(s, aug, rng) for s in picks]
+        x = torch.from_numpy(np.stack([v[0] for v in views]))
+        y = torch.from_numpy(np.stack([v[1] for v in views]))
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step, args)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
+            pred = net(x)
+        loss = loss_fn([p.float() for p in pred], y)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        step += 1
+        acc_loss += loss.item()
+        acc_n += 1
+        if step % args.log_every == 0:
+            emit({"step": step, "loss": acc_loss / acc_n, "lr": lr_at(step - 1, args),
+                  "s_per_step": (time.time() - t0) / acc_n})
+            acc_loss, acc_n, t0 = 0.0, 0, time.time()
+        if step % args.ckpt_every == 0 or step == args.steps:
+            save()
+        if held and (step % args.eval_every == 0 or step == args.steps):
+            net.eval()
+            result = evaluate(net.state_dict(), held, args.cornell)
+            net.train()
+            emit({"step": step, "epoch": step * args.batch * (1 - args.sim_fraction * bool(sim))
+                  / len(cornell), "held_out": result})
+            t0 = time.time()
+    if held and not result:
+        result = evaluate(net.state_dict(), held, args.cornell)
+    log.close()
+    return result
+
+
+if __name__ == "__main__":
+    run(parser().parse_args())
