@@ -10,8 +10,19 @@
 //! [`Kernels`] is a table of function pointers. [`Kernels::PORTABLE`] compiles
 //! for any target (on Cortex-M7 the compiler picks the FPU and DSP instructions
 //! the target enables with `-C target-cpu`). On x86-64 the same code is also
-//! compiled with AVX2 and FMA enabled ([`Kernels::x86_avx2_unchecked`]); feature
+//! compiled with AVX2 enabled ([`Kernels::x86_avx2_unchecked`]); feature
 //! detection needs `std`, so the host program detects and picks the table.
+//!
+//! # The contract: every kernel set computes the portable kernel's bits
+//!
+//! Every kernel set returns exactly the bits of the portable one, for every
+//! precision, so a model gives the same grasps on every machine (a Cortex-M
+//! and an x86 host included). The int8 products are exact in i32, so any order
+//! does. The float products follow the portable kernel's order: 8 lane
+//! accumulators over the reduction dimension (`acc[l] += a * w`, a rounded
+//! product then a rounded sum, never a fused multiply-add), the lanes summed
+//! in order 0..8 starting from 0.0, then the tail `k % 8` products in order;
+//! f16 weights go by chunks of 64 columns, each chunk's sum added to the output.
 
 use half::f16;
 
@@ -296,15 +307,18 @@ mod x86 {
         }
     }
 
+    /// The lanes of `v` summed in order 0..8 from 0.0, as the portable kernel does.
     #[inline(always)]
-    fn hsum_ps(v: __m256) -> f32 {
-        // SAFETY: only called from functions compiled with AVX2 enabled.
-        unsafe {
-            let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps(v, 1));
-            let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
-            let s = _mm_add_ss(s, _mm_shuffle_ps(s, s, 0b01));
-            _mm_cvtss_f32(s)
+    fn lane_sum_ps(v: __m256) -> f32 {
+        let mut lanes = [0.0f32; 8];
+        // SAFETY: only called from functions compiled with AVX2 enabled; the
+        // store writes the 8 floats of `lanes`.
+        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), v) };
+        let mut s = 0.0;
+        for l in lanes {
+            s += l;
         }
+        s
     }
 
     /// Dot products of `RR` rows of `a` with `CC` weight rows, each `k` long.
@@ -353,11 +367,13 @@ mod x86 {
         }
     }
 
-    /// As [`dot_i8`] for f32 inputs and weights loaded by `load` (f32 or f16).
+    /// As [`dot_i8`] for f32 inputs and weights loaded by `load` (f32 or f16),
+    /// in the portable kernel's order and roundings (see the module docs): per
+    /// lane a product then a sum (no FMA), lanes summed in order, then the tail.
     ///
     /// # Safety
-    /// AVX2 and FMA (and F16C for f16) must be available, and every pointer
-    /// must be valid for `k` reads.
+    /// AVX2 (and F16C for f16) must be available, and every pointer must be
+    /// valid for `k` reads.
     #[inline(always)]
     unsafe fn dot_f32<W: Copy, const RR: usize, const CC: usize>(
         a: [*const f32; RR],
@@ -378,7 +394,7 @@ mod x86 {
                 for r in 0..RR {
                     let av = _mm256_loadu_ps(a[r].add(p));
                     for c in 0..CC {
-                        acc[r][c] = _mm256_fmadd_ps(av, wv[c], acc[r][c]);
+                        acc[r][c] = _mm256_add_ps(acc[r][c], _mm256_mul_ps(av, wv[c]));
                     }
                 }
                 p += 8;
@@ -386,7 +402,7 @@ mod x86 {
             let mut out = [[0.0f32; CC]; RR];
             for r in 0..RR {
                 for c in 0..CC {
-                    out[r][c] = hsum_ps(acc[r][c]);
+                    out[r][c] = lane_sum_ps(acc[r][c]);
                 }
             }
             while p < k {
@@ -457,52 +473,74 @@ mod x86 {
         });
     }
 
+    /// `chunk` is the reduction length of one pass: `k` for f32 weights, whose
+    /// sums are written (or added) once; [`F16_CHUNK`] for f16 weights, where
+    /// the output starts at 0 (unless accumulating) and each chunk's sum is
+    /// added, as in the portable f16 kernel.
     #[target_feature(enable = "avx2,fma,f16c")]
+    #[allow(clippy::too_many_arguments)]
     unsafe fn gemm_float_avx2<W: Copy>(
         a: &[f32],
         m: usize,
         w: &Matrix<'_, W>,
         out: &mut [f32],
         acc: bool,
+        chunk: Option<usize>,
         load8: impl Fn(*const W) -> __m256 + Copy,
         load1: impl Fn(W) -> f32 + Copy,
     ) {
         let (k, n) = (w.cols, w.rows);
+        if chunk.is_some() && !acc {
+            for v in &mut out[..m * n] {
+                *v = 0.0;
+            }
+        }
         tiles::<R, C>(m, n, |i, rr, col, cc| {
-            macro_rules! dot {
-                ($r:literal, $c:literal) => {
-                    || {
-                        // SAFETY: the caller checked `covers`: rows i..i+rr of `a` and
-                        // weight rows col..col+cc are in bounds for k elements; AVX2,
-                        // FMA and F16C are enabled here.
-                        unsafe {
-                            dot_f32::<W, $r, $c>(
-                                core::array::from_fn(|r| a.as_ptr().add((i + r) * k)),
-                                core::array::from_fn(|c| w.data.as_ptr().add((col + c) * w.stride)),
-                                k,
-                                load8,
-                                load1,
-                            )
+            let mut base = 0;
+            loop {
+                let len = chunk.map_or(k, |c| c.min(k - base));
+                macro_rules! dot {
+                    ($r:literal, $c:literal) => {
+                        || {
+                            // SAFETY: the caller checked `covers`: rows i..i+rr of `a` and
+                            // weight rows col..col+cc hold k elements, of which this pass
+                            // reads base..base+len; AVX2 and F16C are enabled here.
+                            unsafe {
+                                dot_f32::<W, $r, $c>(
+                                    core::array::from_fn(|r| a.as_ptr().add((i + r) * k + base)),
+                                    core::array::from_fn(|c| {
+                                        w.data.as_ptr().add((col + c) * w.stride + base)
+                                    }),
+                                    len,
+                                    load8,
+                                    load1,
+                                )
+                            }
+                        }
+                    };
+                }
+                let mut emit = |sums: &[[f32; 2]], cols: usize| {
+                    for (r, row) in sums.iter().enumerate() {
+                        for c in 0..cols {
+                            let o = &mut out[(i + r) * n + col + c];
+                            write(o, row[c], acc || chunk.is_some());
                         }
                     }
                 };
-            }
-            let mut emit = |sums: &[[f32; 2]], cols: usize| {
-                for (r, row) in sums.iter().enumerate() {
-                    for c in 0..cols {
-                        write(&mut out[(i + r) * n + col + c], row[c], acc);
-                    }
+                match (rr, cc) {
+                    (4, 2) => emit(&dot!(4, 2)(), 2),
+                    (3, 2) => emit(&dot!(3, 2)(), 2),
+                    (2, 2) => emit(&dot!(2, 2)(), 2),
+                    (1, 2) => emit(&dot!(1, 2)(), 2),
+                    (4, _) => emit(&dot!(4, 1)().map(|[x]| [x, 0.0]), 1),
+                    (3, _) => emit(&dot!(3, 1)().map(|[x]| [x, 0.0]), 1),
+                    (2, _) => emit(&dot!(2, 1)().map(|[x]| [x, 0.0]), 1),
+                    _ => emit(&dot!(1, 1)().map(|[x]| [x, 0.0]), 1),
                 }
-            };
-            match (rr, cc) {
-                (4, 2) => emit(&dot!(4, 2)(), 2),
-                (3, 2) => emit(&dot!(3, 2)(), 2),
-                (2, 2) => emit(&dot!(2, 2)(), 2),
-                (1, 2) => emit(&dot!(1, 2)(), 2),
-                (4, _) => emit(&dot!(4, 1)().map(|[x]| [x, 0.0]), 1),
-                (3, _) => emit(&dot!(3, 1)().map(|[x]| [x, 0.0]), 1),
-                (2, _) => emit(&dot!(2, 1)().map(|[x]| [x, 0.0]), 1),
-                _ => emit(&dot!(1, 1)().map(|[x]| [x, 0.0]), 1),
+                base += len;
+                if base >= k {
+                    break;
+                }
             }
         });
     }
@@ -514,7 +552,7 @@ mod x86 {
         // SAFETY: this entry is only reachable through `Kernels::x86_avx2_unchecked`,
         // whose caller guarantees that the CPU supports AVX2, FMA and F16C; the
         // loads are in bounds (`covers`).
-        unsafe { gemm_float_avx2(a, m, w, out, acc, |p| _mm256_loadu_ps(p), |v| v) }
+        unsafe { gemm_float_avx2(a, m, w, out, acc, None, |p| _mm256_loadu_ps(p), |v| v) }
     }
 
     pub(super) fn f16_entry(a: &[f32], m: usize, w: &Matrix<'_, f16>, out: &mut [f32], acc: bool) {
@@ -530,6 +568,7 @@ mod x86 {
                 w,
                 out,
                 acc,
+                Some(F16_CHUNK),
                 |p| _mm256_cvtph_ps(_mm_loadu_si128(p.cast())),
                 |v: f16| v.to_f32(),
             )
@@ -929,7 +968,7 @@ mod tests {
     }
 
     #[test]
-    fn float_kernels_agree_within_rounding() {
+    fn float_kernels_agree_bit_for_bit_and_within_rounding() {
         for (m, n, k) in SHAPES {
             let a: std::vec::Vec<f32> = values(m * k, 5).collect();
             let w: std::vec::Vec<f32> = values(n * k, 6).collect();
@@ -957,7 +996,24 @@ mod tests {
                 }
             }
             let tol = 1e-5 * k as f64;
+            let mut portable = std::vec![0.0f32; m * n];
+            gemm_f32_body(&a, m, &mat, &mut portable, false);
+            let mut portable_h = std::vec![0.0f32; m * n];
+            gemm_f16_body(&a, m, &math, &mut portable_h, false);
             for kernels in kernel_sets() {
+                // The contract: the portable kernel's bits, plain and accumulating.
+                let mut bits = std::vec![7.0f32; m * n];
+                (kernels.f32)(&a, m, &mat, &mut bits, false);
+                assert_eq!(bits, portable, "{} f32 m={m} n={n} k={k}", kernels.name);
+                (kernels.f32)(&a, m, &mat, &mut bits, true);
+                let twice: std::vec::Vec<f32> = portable.iter().map(|v| v + v).collect();
+                assert_eq!(bits, twice, "{} f32 accumulate", kernels.name);
+                (kernels.f16)(&a, m, &math, &mut bits, false);
+                assert_eq!(bits, portable_h, "{} f16 m={m} n={n} k={k}", kernels.name);
+                let mut twice_h = portable_h.clone();
+                gemm_f16_body(&a, m, &math, &mut twice_h, true);
+                (kernels.f16)(&a, m, &math, &mut bits, true);
+                assert_eq!(bits, twice_h, "{} f16 accumulate", kernels.name);
                 let mut out = std::vec![0.0f32; m * n];
                 (kernels.f32)(&a, m, &mat, &mut out, false);
                 for (o, e) in out.iter().zip(&exact) {

@@ -1,8 +1,10 @@
 //! The `tfgrasp` runner: frame decoders, drawing, the simulated Panda wrist camera,
-//! and the glue between them and `tfgrasp-core`.
+//! the glue between them and `tfgrasp-core`, and the host side of the
+//! microcontroller firmware.
 
 pub mod camera;
 pub mod draw;
+pub mod firmware;
 pub mod frame;
 pub mod pipeline;
 pub mod sim;

@@ -16,6 +16,7 @@ use serde_json::json;
 
 use tfgrasp::camera::Intrinsics;
 use tfgrasp::draw::{self, ColourMap};
+use tfgrasp::firmware;
 use tfgrasp::frame::{self, DepthImage, FrameError, RgbImage};
 use tfgrasp::pipeline::{
     self, phase_name, DetectOptions, Detector, FrameResult, Timings, MAP_SIDE, MAX_GRASPS,
@@ -46,6 +47,66 @@ enum Command {
     Sim(SimArgs),
     /// Time the engine on a fixed synthetic 640x480 depth frame.
     Bench(BenchArgs),
+    /// The host side of the microcontroller firmware (used by runner/firmware/qemu.sh).
+    #[command(subcommand, hide = true)]
+    Firmware(FirmwareCommand),
+}
+
+#[derive(Subcommand)]
+enum FirmwareCommand {
+    /// Write the flash image of a model and the frame image of a prepared frame.
+    Image(FirmwareImageArgs),
+    /// Turn the firmware's semihosting output into one JSON line.
+    Report(FirmwareReportArgs),
+    /// Write an int8 model of embed 24 with random weights, calibrated on frames.
+    RandomModel(RandomModelArgs),
+}
+
+#[derive(Args)]
+struct FirmwareImageArgs {
+    #[command(flatten)]
+    model: ModelArg,
+    /// The depth frame (any format `detect` reads).
+    #[arg(value_name = "FRAME")]
+    frame: PathBuf,
+    /// RGB frame, for RGB-D models.
+    #[arg(long, value_name = "RGB")]
+    rgb: Option<PathBuf>,
+    /// Centre of the 224x224 window, as for `detect`.
+    #[arg(long, value_name = "ROW,COL", value_parser = parse_crop, allow_hyphen_values = true)]
+    crop: Option<(i64, i64)>,
+    /// Where to write the blob image.
+    #[arg(long, value_name = "FILE")]
+    blob_out: PathBuf,
+    /// Where to write the frame image.
+    #[arg(long, value_name = "FILE")]
+    frame_out: PathBuf,
+}
+
+#[derive(Args)]
+struct FirmwareReportArgs {
+    /// The firmware's output.
+    #[arg(value_name = "OUTPUT")]
+    output: PathBuf,
+    /// Board name to report.
+    #[arg(long)]
+    board: String,
+    /// Grasps to report at most, as `detect --grasps`.
+    #[arg(long, value_name = "N", default_value_t = 5)]
+    grasps: usize,
+}
+
+#[derive(Args)]
+struct RandomModelArgs {
+    /// Seed of the weights.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Depth frames to calibrate the int8 activation scales on (centred crops, min-max).
+    #[arg(long = "calibrate", value_name = "FRAME", required = true, num_args = 1..)]
+    frames: Vec<PathBuf>,
+    /// Where to write the blob.
+    #[arg(long, short, value_name = "M.tfg")]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -156,6 +217,9 @@ fn main() -> ExitCode {
         Command::Detect(args) => detect(args),
         Command::Sim(args) => simulate(args),
         Command::Bench(args) => bench(args),
+        Command::Firmware(FirmwareCommand::Image(args)) => firmware_image(args),
+        Command::Firmware(FirmwareCommand::Report(args)) => firmware_report(args),
+        Command::Firmware(FirmwareCommand::RandomModel(args)) => random_model(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -369,6 +433,96 @@ fn detect(args: &DetectArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+// -------------------------------------------------------------- firmware --
+
+fn firmware_image(args: &FirmwareImageArgs) -> Result<()> {
+    let path = model_path(&args.model)?;
+    let blob = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let detector = Detector::open(&path)?;
+    let depth = load(&args.frame, frame::load_depth)?;
+    let rgb = match &args.rgb {
+        Some(p) => Some(load(p, frame::load_rgb)?),
+        None => None,
+    };
+    let opts = DetectOptions {
+        crop_centre: args.crop,
+        ..DetectOptions::default()
+    };
+    let (crop, input) = firmware::prepared_input(detector.in_chans(), &depth, rgb.as_ref(), &opts)
+        .with_context(|| args.frame.display().to_string())?;
+    let write = |out: &Path, bytes: Vec<u8>| {
+        std::fs::write(out, bytes).with_context(|| format!("cannot write {}", out.display()))
+    };
+    write(&args.blob_out, firmware::blob_image(&blob))?;
+    write(&args.frame_out, firmware::frame_image(crop, &input))
+}
+
+fn firmware_report(args: &FirmwareReportArgs) -> Result<()> {
+    let text = std::fs::read_to_string(&args.output)
+        .with_context(|| format!("cannot read {}", args.output.display()))?;
+    let report = firmware::parse_report(&text).map_err(anyhow::Error::msg)?;
+    let grasps: Vec<JsonGrasp> = report
+        .grasps
+        .iter()
+        .take(args.grasps)
+        .map(|g| JsonGrasp {
+            row: g.row,
+            col: g.col,
+            angle: g.angle,
+            length: g.length,
+            width: g.jaw,
+            quality: g.quality,
+            camera: None,
+        })
+        .collect();
+    let mem = |k: &str| report.memory.get(k).copied().unwrap_or(0);
+    let phases: serde_json::Map<String, serde_json::Value> = report
+        .phases
+        .iter()
+        .map(|(name, ticks)| (name.clone(), report.instructions(*ticks).into()))
+        .collect();
+    let value = json!({
+        "board": args.board,
+        "grasps": grasps,
+        "instructions": report.frame_instructions(),
+        "arena_bytes": mem("arena"),
+        "stack_bytes": mem("stack"),
+        "flash_bytes": mem("image") + mem("blob"),
+        "ram_bytes": mem("ram"),
+        "image_flash_bytes": mem("image"),
+        "blob_bytes": mem("blob"),
+        "frame_bytes": mem("frame"),
+        "instructions_by_phase": phases,
+    });
+    println!("{value}");
+    Ok(())
+}
+
+fn random_model(args: &RandomModelArgs) -> Result<()> {
+    use tfgrasp_core::Model;
+    use tfgrasp_quantize::calibrate::{Calibrator, Method};
+    use tfgrasp_quantize::convert::build_blob;
+
+    let cfg = tfgrasp_core::ModelConfig::DEPTH_C24;
+    let ck = firmware::random_checkpoint(&cfg, args.seed);
+    let f32_blob = build_blob(&ck, &cfg, Precision::F32, None)?;
+    let model = Model::from_bytes(f32_blob.as_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut inputs = Vec::new();
+    for path in &args.frames {
+        let depth = load(path, frame::load_depth)?;
+        let (_, input) = firmware::prepared_input(1, &depth, None, &DetectOptions::default())
+            .with_context(|| path.display().to_string())?;
+        inputs.push(input);
+    }
+    let mut cal = Calibrator::default();
+    cal.observe_inputs(&model, inputs.iter().map(Vec::as_slice))
+        .map_err(|e| anyhow::anyhow!("calibration: {e}"))?;
+    let scales = cal.scales(Method::MinMax);
+    let blob = build_blob(&ck, &cfg, Precision::Int8, Some(&scales))?;
+    std::fs::write(&args.out, blob.as_bytes())
+        .with_context(|| format!("cannot write {}", args.out.display()))
 }
 
 #[derive(Serialize)]

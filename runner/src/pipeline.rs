@@ -352,11 +352,7 @@ impl<'b> Detector<'b> {
             rgb.check_matches(depth)?;
         }
         let (w, h) = (depth.width, depth.height);
-        let crop = match opts.crop_centre {
-            Some((row, col)) => Crop::around(row, col, w, h),
-            None => Crop::centred(w, h),
-        }
-        .map_err(EngineError::Preprocess)?;
+        let crop = crop_for(depth, opts)?;
 
         let mut engine = Engine::new(&self.model, &mut self.arena)?;
         engine.set_kernels(self.kernels);
@@ -439,6 +435,17 @@ impl<'b> Detector<'b> {
             timings,
         })
     }
+}
+
+/// The 224x224 window `detect` runs the network on: around
+/// `opts.crop_centre` (clamped into the frame), else centred.
+pub fn crop_for(depth: &DepthImage, opts: &DetectOptions) -> Result<Crop, DetectError> {
+    let (w, h) = (depth.width, depth.height);
+    match opts.crop_centre {
+        Some((row, col)) => Crop::around(row, col, w, h),
+        None => Crop::centred(w, h),
+    }
+    .map_err(|e| DetectError::Engine(EngineError::Preprocess(e)))
 }
 
 /// The depth at the grasp centre: the centre pixel if it is valid, else the
