@@ -7,13 +7,16 @@
 # The working corpus of a target is fuzz/campaign/corpus/TARGET (git-ignored; kept from one
 # campaign to the next); the tracked seeds in fuzz/corpus/TARGET are read as a second corpus
 # directory, so new inputs never land among the seeds. Crashes go to
-# fuzz/campaign/artifacts/TARGET/. Each target's libFuzzer log is fuzz/campaign/logs/TARGET.log,
-# and fuzz/campaign/summary.tsv gets one line per target:
+# fuzz/campaign/artifacts/TARGET/ (crash-*, and timeout-* for an input slower than
+# TIMEOUT seconds, default 120: generous, because a shared machine under `nice` can be
+# slow). Each target's libFuzzer log is fuzz/campaign/logs/TARGET.log, and
+# fuzz/campaign/summary.tsv gets one line per target and run (kept across campaigns):
 #
-#   target  seconds  executions  exec_per_s  cov  ft  corpus_units  crashes
+#   finished  target  seconds  executions  exec_per_s  cov  ft  corpus_units  new_artifacts
 #
 # (cov: code edges covered; ft: libFuzzer's features, edges refined by hit counts and
-# comparisons.) The exit status is non-zero if any target crashed. The targets are built
+# comparisons; a target stops at its first crash.) The exit status is non-zero if any
+# target left a new artifact. The targets are built
 # once, up front (`cargo +nightly fuzz build`), and run as plain binaries, so editing the
 # sources while a campaign runs does not rebuild or disturb it. Run it under `nice -n 19`
 # on a shared machine.
@@ -48,7 +51,7 @@ run_one() {
   mkdir -p "$corpus" "$artifacts" "$fuzz_dir/corpus/$target"
   local before
   before=$(find "$artifacts" -type f | wc -l)
-  "$bin_dir/$target" -max_total_time="$seconds" -print_final_stats=1 -timeout=10 \
+  "$bin_dir/$target" -max_total_time="$seconds" -print_final_stats=1 -timeout="${TIMEOUT:-120}" \
     -rss_limit_mb=2048 -artifact_prefix="$artifacts" "$corpus" "$fuzz_dir/corpus/$target" \
     >"$log" 2>&1 || true
   local crashes execs rate cov ft units
@@ -59,12 +62,15 @@ run_one() {
   cov=$(grep -oE 'cov: [0-9]+' "$log" | tail -1 | cut -d' ' -f2)
   ft=$(grep -oE 'ft: [0-9]+' "$log" | tail -1 | cut -d' ' -f2)
   units=$(find "$corpus" -type f | wc -l)
-  printf '%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\n' "$target" "$seconds" "${execs:-?}" "${rate:-?}" \
+  printf '%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\n' "$(date -u +%FT%TZ)" "$target" "$seconds" "${execs:-?}" "${rate:-?}" \
     "${cov:-?}" "${ft:-?}" "$units" "$crashes" >>"$out/summary.tsv"
-  echo "$(date -u +%H:%M:%S) $target: ${execs:-?} executions, cov ${cov:-?}, ft ${ft:-?}, $units corpus units, $crashes crash(es)"
+  echo "$(date -u +%H:%M:%S) $target: ${execs:-?} executions, cov ${cov:-?}, ft ${ft:-?}, $units corpus units, $crashes new artifact(s)"
 }
 
-printf 'target\tseconds\texecutions\texec_per_s\tcov\tft\tcorpus_units\tcrashes\n' >"$out/summary.tsv"
+[ -f "$out/summary.tsv" ] ||
+  printf 'finished\ttarget\tseconds\texecutions\texec_per_s\tcov\tft\tcorpus_units\tnew_artifacts\n' \
+    >"$out/summary.tsv"
+started=$(date -u +%FT%TZ)
 echo "$(date -u +%H:%M:%S) fuzzing ${#targets[@]} target(s) for ${seconds}s each, $jobs at a time"
 running=0
 for target in "${targets[@]}"; do
@@ -77,7 +83,7 @@ for target in "${targets[@]}"; do
 done
 wait
 
-crashed=$(awk -F'\t' 'NR > 1 && $8 > 0 {print $1}' "$out/summary.tsv")
+crashed=$(awk -F'\t' -v since="$started" 'NR > 1 && $1 >= since && $9 > 0 {print $2}' "$out/summary.tsv")
 if [ -n "$crashed" ]; then
   echo "crashes in:" $crashed "(inputs under $out/artifacts/)" >&2
   exit 1

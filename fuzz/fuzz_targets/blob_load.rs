@@ -19,7 +19,7 @@ use tfgrasp_core::network::{tensor_specs, Param};
 use tfgrasp_core::points::POINT_COUNT;
 use tfgrasp_core::postprocess::PostParams;
 use tfgrasp_core::{BlobError, Engine, EngineError, Model, ModelConfig, Plane};
-use tfgrasp_quantize::convert::AlignedBlob;
+use tfgrasp_host::blob::AlignedBlob;
 
 /// Marks an input that describes a blob rather than being one.
 const RECIPE: &[u8; 4] = b"GEN\0";

@@ -26,7 +26,7 @@ fn check(img: &DepthImage) {
         .all(|d| d.is_nan() || (d.is_finite() && *d > 0.0)));
     assert!(img.valid_pixels() > 0);
     if img.metres.len() <= 1 << 17 {
-        let rgb = tfgrasp::draw::colourise_depth(img);
+        let rgb = tfgrasp::draw::colourise_depth(img, None);
         assert_eq!(rgb.data.len(), img.metres.len() * 3);
     }
 }

@@ -10,49 +10,9 @@ use tfgrasp_core::blob::{self, DType, Header, Precision, TensorData};
 use tfgrasp_core::network::{tensor_specs, Module, Param, TensorSpec};
 use tfgrasp_core::points::POINT_COUNT;
 use tfgrasp_core::ModelConfig;
+use tfgrasp_host::blob::AlignedBlob;
 
 use crate::checkpoint::Checkpoint;
-
-/// Blob bytes in memory aligned for `tfgrasp_core::Model::from_bytes`.
-#[derive(Clone)]
-pub struct AlignedBlob {
-    words: Vec<u128>,
-    len: usize,
-}
-
-impl AlignedBlob {
-    /// Copies `bytes` into aligned memory.
-    pub fn from_bytes(bytes: &[u8]) -> Self {
-        let mut blob = Self::zeroed(bytes.len());
-        blob.as_mut_bytes().copy_from_slice(bytes);
-        blob
-    }
-
-    /// Reads a blob file into aligned memory.
-    pub fn read(path: &std::path::Path) -> Result<Self> {
-        let bytes =
-            std::fs::read(path).with_context(|| format!("cannot read model {}", path.display()))?;
-        Ok(Self::from_bytes(&bytes))
-    }
-
-    fn zeroed(len: usize) -> Self {
-        // u128 is 16-byte aligned on the hosts this tool runs on (x86-64, AArch64).
-        const _: () = assert!(core::mem::align_of::<u128>() >= blob::BASE_ALIGN);
-        Self {
-            words: vec![0; len.div_ceil(16)],
-            len,
-        }
-    }
-
-    /// The blob's bytes.
-    pub fn as_bytes(&self) -> &[u8] {
-        &bytemuck::cast_slice(&self.words)[..self.len]
-    }
-
-    fn as_mut_bytes(&mut self) -> &mut [u8] {
-        &mut bytemuck::cast_slice_mut(&mut self.words)[..self.len]
-    }
-}
 
 /// One converted tensor.
 enum Owned {

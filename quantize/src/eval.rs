@@ -26,9 +26,10 @@ use tfgrasp_core::blob::MAGIC;
 use tfgrasp_core::kernels::Kernels;
 use tfgrasp_core::postprocess::PostParams;
 use tfgrasp_core::{Engine, Grasp, Model, ModelConfig, Precision};
+use tfgrasp_host::blob::AlignedBlob;
 
 use crate::checkpoint;
-use crate::convert::{build_blob, AlignedBlob};
+use crate::convert::build_blob;
 use crate::dataset::{load_sample, Sample, SampleRef};
 use crate::metric::{score_top_n, IouMethod};
 
@@ -335,11 +336,40 @@ pub fn accuracy_gap_pp(a: &EvalReport, b: &EvalReport) -> f64 {
     (a.accuracy() - b.accuracy()).abs() * 100.0
 }
 
-/// Whether a gap of `gap_pp` is within `tolerance_pp`. A gap of exactly one image
-/// in 80 is 1.25 pp in exact arithmetic but 1.2500000000000011 in binary, so a
-/// rounding slack of 1e-9 pp is allowed.
-pub fn within_tolerance(gap_pp: f64, tolerance_pp: f64) -> bool {
-    gap_pp <= tolerance_pp + 1e-9
+/// `|correct(a) - correct(b)|`: how many more images one report gets right.
+pub fn accuracy_gap_images(a: &EvalReport, b: &EvalReport) -> usize {
+    a.correct().abs_diff(b.correct())
+}
+
+/// The largest accepted accuracy gap between two reports of the same samples.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Tolerance {
+    /// In percentage points of accuracy.
+    Points(f64),
+    /// In images: the difference in correctly graspable images (on a small set, where
+    /// one image is several percentage points).
+    Images(usize),
+}
+
+impl Tolerance {
+    /// Whether the gap between `a` and `b` is within the tolerance. A gap of exactly
+    /// one image in 80 is 1.25 pp in exact arithmetic but 1.2500000000000011 in binary,
+    /// so a rounding slack of 1e-9 pp is allowed.
+    pub fn accepts(&self, a: &EvalReport, b: &EvalReport) -> bool {
+        match *self {
+            Self::Points(pp) => accuracy_gap_pp(a, b) <= pp + 1e-9,
+            Self::Images(n) => accuracy_gap_images(a, b) <= n,
+        }
+    }
+}
+
+impl std::fmt::Display for Tolerance {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Points(pp) => write!(f, "{pp:.2} pp"),
+            Self::Images(n) => write!(f, "{n} image(s)"),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -369,14 +399,35 @@ mod tests {
         let mut b = a.clone();
         b[0] = false;
         let (ra, rb) = (report(&a), report(&b));
-        let gap = accuracy_gap_pp(&ra, &rb);
-        assert!(within_tolerance(gap, 1.25), "{gap}");
+        assert!(Tolerance::Points(1.25).accepts(&ra, &rb));
         b[1] = false;
-        assert!(!within_tolerance(accuracy_gap_pp(&ra, &report(&b)), 1.25));
-        let d = disagreements(&ra, &report(&b));
+        let rb = report(&b);
+        assert!(!Tolerance::Points(1.25).accepts(&ra, &rb));
+        assert_eq!(accuracy_gap_images(&ra, &rb), 2);
+        let d = disagreements(&ra, &rb);
         assert_eq!(d.len(), 2);
         assert_eq!(d[0].id, "s0");
         assert!(d[0].first_correct && !d[0].second_correct);
+    }
+
+    #[test]
+    fn image_tolerance_counts_the_net_gap() {
+        // 23 images: one image is 4.35 pp, past any tolerance of a few points.
+        let mut a = vec![false; 23];
+        a[..9].fill(true);
+        let mut b = a.clone();
+        b[0] = false;
+        let (ra, rb) = (report(&a), report(&b));
+        assert!(!Tolerance::Points(1.25).accepts(&ra, &rb));
+        assert!(Tolerance::Images(1).accepts(&ra, &rb));
+        assert!(!Tolerance::Images(0).accepts(&ra, &rb));
+        // One image lost and another gained: no net gap.
+        b[9] = true;
+        let rb = report(&b);
+        assert_eq!(disagreements(&ra, &rb).len(), 2);
+        assert!(Tolerance::Images(0).accepts(&ra, &rb));
+        assert_eq!(Tolerance::Images(1).to_string(), "1 image(s)");
+        assert_eq!(Tolerance::Points(1.25).to_string(), "1.25 pp");
     }
 
     #[test]

@@ -2,7 +2,9 @@
 //! and measure grasp accuracy on Cornell and Jacquard.
 //!
 //! Exit codes: 0 success; 1 `check` found the accuracy gap past the tolerance; 2 any
-//! error (bad arguments included), reported as one `error: ...` line on stderr.
+//! error (bad arguments included), reported as one `error: ...` line on stderr; 141
+//! when the reader closed stdout (`... | head -1`), quietly, as if ended by SIGPIPE
+//! (`tfgrasp_host::cli`).
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -13,11 +15,12 @@ use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use tfgrasp_core::{Grasp, Model, Precision};
+use tfgrasp_host::{cli, outln};
 use tfgrasp_quantize::calibrate::{Calibrator, Method};
 use tfgrasp_quantize::checkpoint;
 use tfgrasp_quantize::convert::build_blob;
 use tfgrasp_quantize::dataset::{list_samples, load_sample, DatasetSpec, SampleRef};
-use tfgrasp_quantize::eval::{self, EvalOptions, EvalReport, LoadedModel, ModelSource};
+use tfgrasp_quantize::eval::{self, EvalOptions, EvalReport, LoadedModel, ModelSource, Tolerance};
 use tfgrasp_quantize::metric::IouMethod;
 
 #[derive(Parser)]
@@ -144,9 +147,14 @@ struct CheckArgs {
     checkpoint: PathBuf,
     /// The .tfg blob to check against it.
     blob: PathBuf,
-    /// Largest accepted accuracy gap, in percentage points.
-    #[arg(long, value_name = "PP", default_value_t = 1.25)]
-    tolerance: f64,
+    /// Largest accepted accuracy gap, in percentage points [default: 1.25].
+    #[arg(long, value_name = "PP", conflicts_with = "tolerance_images")]
+    tolerance: Option<f64>,
+    /// Largest accepted accuracy gap, in images: how many more images the checkpoint
+    /// or the blob may get right than the other (for small sets, where one image is
+    /// several percentage points).
+    #[arg(long, value_name = "N")]
+    tolerance_images: Option<usize>,
     #[command(flatten)]
     score: ScoreArgs,
 }
@@ -164,7 +172,7 @@ fn main() -> ExitCode {
             let text = e.render().to_string();
             let first = text.lines().next().unwrap_or("error: invalid arguments");
             eprintln!("{} (see --help)", first.trim_end());
-            return ExitCode::from(2);
+            return ExitCode::from(cli::EXIT_ERROR);
         }
     };
     let result = match cli.command {
@@ -172,30 +180,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval_cmd(&args).map(|()| ExitCode::SUCCESS),
         Command::Check(args) => check(&args),
     };
-    match result {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("error: {}", one_line(&e));
-            ExitCode::from(2)
-        }
-    }
-}
-
-/// The error and its causes on one line, `: `-separated, skipping a cause whose text
-/// the message before it already ends with (`ImportError::Io` shows its source).
-fn one_line(e: &anyhow::Error) -> String {
-    let mut out = String::new();
-    for cause in e.chain() {
-        let text = cause.to_string();
-        if out.ends_with(&text) {
-            continue;
-        }
-        if !out.is_empty() {
-            out.push_str(": ");
-        }
-        out.push_str(&text);
-    }
-    out.replace('\n', " ")
+    cli::exit_code(result)
 }
 
 /// A progress bar on stderr, or `None` when stderr is not a terminal or output is JSON
@@ -257,13 +242,13 @@ fn convert(args: &ConvertArgs) -> Result<()> {
         .map_err(|e| anyhow!("internal error: the blob just built does not load: {e}"))?;
     let working = model.plan().working_bytes();
     write_atomically(&args.output, blob.as_bytes())?;
-    println!(
+    outln!(
         "wrote {}: {:.1} MB {} blob, working memory {working} bytes ({} KiB)",
         args.output.display(),
         blob.as_bytes().len() as f64 / 1e6,
         precision_name(precision),
         kib(working),
-    );
+    )?;
     Ok(())
 }
 
@@ -299,10 +284,10 @@ fn calibrate(
         Method::Mse => "mse".to_owned(),
         Method::Percentile(p) => format!("percentile:{p}"),
     };
-    println!(
+    outln!(
         "calibrated int8 activation scales on {} {spec} image(s) ({method_name})",
         samples.len()
-    );
+    )?;
     Ok(cal.scales(method))
 }
 
@@ -456,7 +441,7 @@ fn accuracy_line(r: &EvalReport, iou: &str) -> String {
 
 fn print_json(value: &impl Serialize) -> Result<()> {
     let s = serde_json::to_string_pretty(value).context("encoding JSON")?;
-    println!("{s}");
+    outln!("{s}")?;
     Ok(())
 }
 
@@ -467,9 +452,9 @@ fn eval_cmd(args: &EvalArgs) -> Result<()> {
     if args.score.json {
         return print_json(&json_eval(&args.model, &model, r, &args.score));
     }
-    println!("model: {}", describe(&args.model, &model));
-    println!("dataset: {} ({} images)", args.score.dataset, r.images());
-    println!("{}", accuracy_line(r, args.score.iou_name()));
+    outln!("model: {}", describe(&args.model, &model))?;
+    outln!("dataset: {} ({} images)", args.score.dataset, r.images())?;
+    outln!("{}", accuracy_line(r, args.score.iou_name()))?;
     Ok(())
 }
 
@@ -485,29 +470,52 @@ struct JsonCheck<'a> {
     checkpoint: JsonEval<'a>,
     blob: JsonEval<'a>,
     accuracy_gap_pp: f64,
-    tolerance_pp: f64,
+    accuracy_gap_images: usize,
+    /// Exactly one of the two tolerances is present: the one used.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    tolerance_pp: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    tolerance_images: Option<usize>,
     within_tolerance: bool,
     disagreements: Vec<JsonDisagreement<'a>>,
 }
 
+/// Default of `check --tolerance`: one image in 80 (Cornell 01).
+const DEFAULT_TOLERANCE_PP: f64 = 1.25;
+
 fn check(args: &CheckArgs) -> Result<ExitCode> {
-    ensure!(
-        args.tolerance.is_finite() && args.tolerance >= 0.0,
-        "--tolerance must be a non-negative number of percentage points"
-    );
+    let tolerance = match (args.tolerance, args.tolerance_images) {
+        (_, Some(n)) => Tolerance::Images(n),
+        (pp, None) => Tolerance::Points(pp.unwrap_or(DEFAULT_TOLERANCE_PP)),
+    };
+    if let Tolerance::Points(pp) = tolerance {
+        ensure!(
+            pp.is_finite() && pp >= 0.0,
+            "--tolerance must be a non-negative number of percentage points"
+        );
+    }
     let reference = eval::load_model(&args.checkpoint)?;
     let candidate = eval::load_model(&args.blob)?;
     let (_, reports) = run_eval(&[&reference, &candidate], &args.score)?;
     let (a, b) = (&reports[0], &reports[1]);
     let gap = eval::accuracy_gap_pp(a, b);
-    let ok = eval::within_tolerance(gap, args.tolerance);
+    let gap_images = eval::accuracy_gap_images(a, b);
+    let ok = tolerance.accepts(a, b);
     let diff = eval::disagreements(a, b);
     if args.score.json {
         print_json(&JsonCheck {
             checkpoint: json_eval(&args.checkpoint, &reference, a, &args.score),
             blob: json_eval(&args.blob, &candidate, b, &args.score),
             accuracy_gap_pp: gap,
-            tolerance_pp: args.tolerance,
+            accuracy_gap_images: gap_images,
+            tolerance_pp: match tolerance {
+                Tolerance::Points(pp) => Some(pp),
+                Tolerance::Images(_) => None,
+            },
+            tolerance_images: match tolerance {
+                Tolerance::Points(_) => None,
+                Tolerance::Images(n) => Some(n),
+            },
             within_tolerance: ok,
             disagreements: diff
                 .iter()
@@ -520,40 +528,45 @@ fn check(args: &CheckArgs) -> Result<ExitCode> {
         })?;
     } else {
         let iou = args.score.iou_name();
-        println!("dataset: {} ({} images)", args.score.dataset, a.images());
-        println!(
+        outln!("dataset: {} ({} images)", args.score.dataset, a.images())?;
+        outln!(
             "checkpoint {}: {}",
             describe(&args.checkpoint, &reference),
             accuracy_line(a, iou)
-        );
-        println!(
+        )?;
+        outln!(
             "blob {}: {}",
             describe(&args.blob, &candidate),
             accuracy_line(b, iou)
-        );
+        )?;
         let verdict = |c: bool| if c { "correct" } else { "wrong" };
         if diff.is_empty() {
-            println!("verdicts agree on every image");
+            outln!("verdicts agree on every image")?;
         } else {
-            println!("verdicts differ on {} image(s):", diff.len());
+            outln!("verdicts differ on {} image(s):", diff.len())?;
             for d in &diff {
-                println!(
+                outln!(
                     "  {}: checkpoint {}, blob {}",
                     d.id,
                     verdict(d.first_correct),
                     verdict(d.second_correct)
-                );
+                )?;
             }
         }
-        println!(
-            "accuracy gap {gap:.2} pp, tolerance {:.2} pp: {}",
-            args.tolerance,
+        let flag = match tolerance {
+            Tolerance::Points(_) if args.tolerance.is_none() => "default --tolerance",
+            Tolerance::Points(_) => "--tolerance",
+            Tolerance::Images(_) => "--tolerance-images",
+        };
+        outln!(
+            "accuracy gap {gap:.2} pp ({gap_images} image(s)), tolerance {tolerance} \
+             ({flag}): {}",
             if ok {
                 "within tolerance"
             } else {
                 "PAST TOLERANCE"
             }
-        );
+        )?;
     }
     Ok(if ok {
         ExitCode::SUCCESS

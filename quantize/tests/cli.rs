@@ -427,3 +427,72 @@ fn not_a_checkpoint_exits_2() {
     ]);
     assert_error(&out, "not a checkpoint");
 }
+
+#[test]
+fn check_with_an_image_count_tolerance_says_so() {
+    let ck = c24_checkpoint();
+    let f32_blob = blob("f32");
+    let args = [
+        "check",
+        ck.to_str().unwrap(),
+        f32_blob.to_str().unwrap(),
+        "--dataset",
+        &small_cornell(),
+        "--tolerance-images",
+        "1",
+    ];
+    let out = run(&args);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(
+        text.contains("accuracy gap 0.00 pp (0 image(s)), tolerance 1 image(s) (--tolerance-images): within tolerance"),
+        "{text}"
+    );
+    let out = run(&[&args[..], &["--json"]].concat());
+    let v = json_of(&out);
+    assert_eq!(v["tolerance_images"], 1);
+    assert_eq!(v["accuracy_gap_images"], 0);
+    assert!(v.get("tolerance_pp").is_none(), "{v}");
+    // The two tolerances exclude each other.
+    let out = run(&[&args[..], &["--tolerance", "2"]].concat());
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("--tolerance"), "{}", stderr(&out));
+}
+
+#[test]
+fn closed_stdout_exits_quietly_in_every_subcommand() {
+    let ck = c24_checkpoint();
+    let ck = ck.to_str().unwrap();
+    let f32_blob = blob("f32");
+    let ds = small_cornell();
+    let output = tmp().join("pipe.f16.tfg");
+    let cases: [&[&str]; 4] = [
+        &[
+            "convert",
+            ck,
+            "--precision",
+            "f16",
+            "--output",
+            output.to_str().unwrap(),
+        ],
+        &["eval", f32_blob.to_str().unwrap(), "--dataset", &ds],
+        &["check", ck, f32_blob.to_str().unwrap(), "--dataset", &ds],
+        &[
+            "check",
+            ck,
+            f32_blob.to_str().unwrap(),
+            "--dataset",
+            &ds,
+            "--json",
+        ],
+    ];
+    for args in cases {
+        let (code, err) =
+            tfgrasp_host::cli::run_closing_stdout(Command::new(BIN).args(args), 0).unwrap();
+        assert_eq!(code, Some(141), "{args:?}: exit {code:?}, stderr {err}");
+        assert!(
+            err.is_empty(),
+            "{args:?}: nothing on stderr expected: {err}"
+        );
+    }
+}

@@ -12,6 +12,9 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+use tfgrasp_core::config::IMAGE_SIZE as MAP_SIDE;
+use tfgrasp_core::preprocess::Crop;
+
 use crate::frame::{DepthImage, RgbImage};
 
 /// A grasp to draw, in pixels of the image it is drawn on (not the 224x224
@@ -187,27 +190,90 @@ fn srgb_encode(v: f32) -> f32 {
     }
 }
 
-/// The depth frame in turbo, near in red and far in blue, scaled between the
-/// 1st and 99th percentiles of the valid depths so a few outliers do not wash
-/// it out. Missing pixels are [`MISSING_COLOUR`].
-pub fn colourise_depth(depth: &DepthImage) -> RgbImage {
-    let mut valid: Vec<f32> = depth
-        .metres
-        .iter()
-        .copied()
-        .filter(|d| d.is_finite())
+/// The depth frame in turbo, near in red and far in blue, relative to the
+/// surface the objects stand on: the plane fitted (least squares) to the valid
+/// depths inside `window` (the 224x224 network window; the whole frame for
+/// `None`) is subtracted, so a tilted table is one colour and what stands on it
+/// stands out, even when the frame's background is metres deep. The colours
+/// span the 0.5th to 99.5th percentile of what is left inside the window, so a
+/// few outliers do not wash it out; values outside that span are clamped.
+/// Missing pixels are [`MISSING_COLOUR`].
+pub fn colourise_depth(depth: &DepthImage, window: Option<Crop>) -> RgbImage {
+    let (rows, cols) = match window {
+        Some(c) => (
+            c.top..c.top.saturating_add(MAP_SIDE),
+            c.left..c.left.saturating_add(MAP_SIDE),
+        ),
+        None => (0..depth.height, 0..depth.width),
+    };
+    let inside: Vec<(usize, usize, f32)> = rows
+        .flat_map(|r| cols.clone().map(move |c| (r, c)))
+        .filter_map(|(r, c)| depth.get(r, c).map(|d| (r, c, d)))
+        .filter(|(_, _, d)| d.is_finite())
         .collect();
-    let (near, far) = percentile_range(&mut valid, 0.01, 0.99);
+    let plane = Plane::fit(&inside);
+    let mut residuals: Vec<f32> = inside.iter().map(|&(r, c, d)| d - plane.at(r, c)).collect();
+    let (near, far) = percentile_range(&mut residuals, 0.005, 0.995);
     let mut img = RgbImage::new(depth.width, depth.height);
-    for (px, &d) in img.data.chunks_exact_mut(3).zip(&depth.metres) {
+    let width = depth.width.max(1);
+    for (i, (px, &d)) in img.data.chunks_exact_mut(3).zip(&depth.metres).enumerate() {
         let colour = if d.is_finite() {
-            turbo(1.0 - unit(d, near, far))
+            turbo(1.0 - unit(d - plane.at(i / width, i % width), near, far))
         } else {
             MISSING_COLOUR
         };
         px.copy_from_slice(&colour);
     }
     img
+}
+
+/// A depth plane over pixels, `d = offset + row_slope * row + col_slope * col`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Plane {
+    offset: f64,
+    row_slope: f64,
+    col_slope: f64,
+}
+
+impl Plane {
+    /// The least-squares plane through `(row, col, depth)` samples; a flat plane
+    /// at their mean if they do not fix one (fewer than three, or all on a line),
+    /// and depth 0 if there are none.
+    fn fit(samples: &[(usize, usize, f32)]) -> Self {
+        let n = samples.len().max(1) as f64;
+        let mean = |f: fn(&(usize, usize, f32)) -> f64| samples.iter().map(f).sum::<f64>() / n;
+        // Centred coordinates keep the normal equations well conditioned.
+        let (mr, mc, md) = (
+            mean(|s| s.0 as f64),
+            mean(|s| s.1 as f64),
+            mean(|s| f64::from(s.2)),
+        );
+        let (mut rr, mut cc, mut rc, mut rd, mut cd) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for &(r, c, d) in samples {
+            let (r, c, d) = (r as f64 - mr, c as f64 - mc, f64::from(d) - md);
+            rr += r * r;
+            cc += c * c;
+            rc += r * c;
+            rd += r * d;
+            cd += c * d;
+        }
+        let det = rr * cc - rc * rc;
+        let (row_slope, col_slope) = if det > 1e-9 * (rr * cc).max(1.0) {
+            ((rd * cc - cd * rc) / det, (cd * rr - rd * rc) / det)
+        } else {
+            (0.0, 0.0)
+        };
+        Self {
+            offset: md - row_slope * mr - col_slope * mc,
+            row_slope,
+            col_slope,
+        }
+    }
+
+    /// The plane's depth at `(row, col)`.
+    fn at(&self, row: usize, col: usize) -> f32 {
+        (self.offset + self.row_slope * row as f64 + self.col_slope * col as f64) as f32
+    }
 }
 
 /// The `lo` and `hi` quantiles of `values` (reordered in place); `(0, 1)` when
@@ -475,31 +541,102 @@ mod tests {
 
     #[test]
     fn depth_colouring_is_near_red_far_blue_missing_black() {
-        let mut metres: Vec<f32> = (0..224 * 224)
-            .map(|i| 0.5 + (i % 224) as f32 * 0.002)
-            .collect();
+        // A table tilted across the frame (0.50 m to 0.95 m) with a 3 cm box and a hole.
+        let (w, h) = (224usize, 224usize);
+        let mut metres: Vec<f32> = (0..w * h).map(|i| 0.5 + (i % w) as f32 * 0.002).collect();
+        for r in 80..120 {
+            for c in 150..200 {
+                metres[r * w + c] -= 0.03;
+            }
+        }
         metres[5] = f32::NAN;
         let depth = DepthImage {
-            width: 224,
-            height: 224,
+            width: w,
+            height: h,
             metres,
         };
-        let img = colourise_depth(&depth);
-        assert_eq!(img.data.len(), 224 * 224 * 3);
+        let img = colourise_depth(&depth, None);
+        assert_eq!(img.data.len(), w * h * 3);
         assert_eq!(img.get(0, 5), Some(MISSING_COLOUR));
-        let near = img.get(10, 0).unwrap();
-        let far = img.get(10, 223).unwrap();
+        // The box is red and the table blue, on its near side as on its far side.
+        let object = img.get(100, 175).unwrap();
         assert!(
-            near[0] > near[2] && far[2] > far[0],
-            "near {near:?} far {far:?}"
+            object[0] > 100 && object[0] > 2 * object[2],
+            "object {object:?}"
         );
-        // All-NaN and empty frames do not panic.
+        for col in [10, 210] {
+            let table = img.get(200, col).unwrap();
+            assert!(table[2] > table[0], "table at col {col}: {table:?}");
+        }
+        // All-NaN frames and windows outside the frame do not panic.
         let blank = DepthImage {
             width: 3,
             height: 1,
             metres: vec![f32::NAN; 3],
         };
-        assert_eq!(colourise_depth(&blank).data, MISSING_COLOUR.repeat(3));
+        assert_eq!(colourise_depth(&blank, None).data, MISSING_COLOUR.repeat(3));
+        let far_window = Crop {
+            top: usize::MAX - 5,
+            left: 1000,
+        };
+        assert_eq!(
+            colourise_depth(&blank, Some(far_window)).data,
+            MISSING_COLOUR.repeat(3)
+        );
+    }
+
+    #[test]
+    fn depth_colours_span_the_window_not_the_frame() {
+        // A 448x224 frame: a far background (2 m) on the left half, a table at
+        // 0.60 m with a 2 cm object on it in the right half, the network window.
+        let (w, h) = (448usize, 224usize);
+        let mut metres = vec![0.60f32; w * h];
+        for r in 0..h {
+            for c in 0..w {
+                if c < 224 {
+                    metres[r * w + c] = 2.0;
+                } else if (100..140).contains(&r) && (320..360).contains(&c) {
+                    metres[r * w + c] = 0.58;
+                }
+            }
+        }
+        let depth = DepthImage {
+            width: w,
+            height: h,
+            metres,
+        };
+        let distance = |img: &RgbImage| {
+            let (a, b) = (img.get(110, 330).unwrap(), img.get(10, 300).unwrap());
+            a.iter()
+                .zip(&b)
+                .map(|(x, y)| (i32::from(*x) - i32::from(*y)).abs())
+                .sum::<i32>()
+        };
+        let whole = colourise_depth(&depth, None);
+        let window = colourise_depth(&depth, Some(Crop { top: 0, left: 224 }));
+        // Over the whole frame the object and the table get nearly one colour; over
+        // the window they are near the two ends of the map, red and blue.
+        let (dw, dwin) = (distance(&whole), distance(&window));
+        assert!(dwin > 3 * dw.max(10), "window {dwin} vs whole frame {dw}");
+        let (object, table) = (window.get(110, 330).unwrap(), window.get(10, 300).unwrap());
+        assert!(
+            object[0] > 2 * object[2] && table[2] > 2 * table[0],
+            "{object:?} {table:?}"
+        );
+    }
+
+    #[test]
+    fn plane_fit_recovers_a_tilted_table() {
+        let samples: Vec<(usize, usize, f32)> = (0..20)
+            .flat_map(|r| (0..30).map(move |c| (r, c)))
+            .map(|(r, c)| (r, c, 0.6 + 0.001 * r as f32 - 0.002 * c as f32))
+            .collect();
+        let p = Plane::fit(&samples);
+        assert!((p.at(100, 50) - 0.6).abs() < 1e-5, "{p:?}");
+        // One row of samples fixes no row slope: flat across it.
+        let line: Vec<_> = (0..30).map(|c| (4usize, c, 0.5f32)).collect();
+        assert!((Plane::fit(&line).at(90, 3) - 0.5).abs() < 1e-6);
+        assert_eq!(Plane::fit(&[]).at(3, 3), 0.0);
     }
 
     #[test]

@@ -3,7 +3,9 @@
 //!
 //! Every failure is reported as one line `error: ...` on stderr with exit
 //! code 2 (command-line usage errors also exit 2, with clap's usage text).
-//! Success exits 0.
+//! Success exits 0. When the reader closes stdout (`tfgrasp detect *.tiff |
+//! head -1`) the command stops quietly with exit code 141, as if ended by
+//! SIGPIPE (`tfgrasp_host::cli`).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -13,6 +15,7 @@ use anyhow::{bail, ensure, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use serde::Serialize;
 use serde_json::json;
+use tfgrasp_host::{cli, outln};
 
 use tfgrasp::camera::Intrinsics;
 use tfgrasp::draw::{self, ColourMap};
@@ -132,9 +135,9 @@ struct DetectArgs {
     /// Depth frames.
     #[arg(required = true, value_name = "FRAME")]
     frames: Vec<PathBuf>,
-    /// RGB frames (PNG or TIFF), one per depth frame in the same order, for
-    /// RGB-D models.
-    #[arg(long, value_name = "RGB", num_args = 1.., action = clap::ArgAction::Append)]
+    /// RGB frame (PNG or TIFF) for RGB-D models: one --rgb per depth frame,
+    /// in the same order (`--rgb a.png --rgb b.png a.tiff b.tiff`).
+    #[arg(long, value_name = "RGB", action = clap::ArgAction::Append)]
     rgb: Vec<PathBuf>,
     /// Centre of the 224x224 network window in frame pixels (clamped into
     /// the frame, as the reference's Cornell loader does). Default: centred.
@@ -221,31 +224,7 @@ fn main() -> ExitCode {
         Command::Firmware(FirmwareCommand::Report(args)) => firmware_report(args),
         Command::Firmware(FirmwareCommand::RandomModel(args)) => random_model(args),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {}", one_line(&e));
-            ExitCode::from(2)
-        }
-    }
-}
-
-/// The error and its causes on one line, `outer: cause: ...`, leaving out a
-/// cause whose text the line already holds (several error types here print
-/// their source in their own message).
-fn one_line(e: &anyhow::Error) -> String {
-    let mut line = String::new();
-    for cause in e.chain() {
-        let text = cause.to_string();
-        if line.contains(&text) {
-            continue;
-        }
-        if !line.is_empty() {
-            line.push_str(": ");
-        }
-        line.push_str(&text);
-    }
-    line.replace(['\n', '\r'], " ")
+    cli::exit_code(result.map(|()| ExitCode::SUCCESS))
 }
 
 /// Reads a depth or RGB frame, naming the file in the error (the decoders'
@@ -411,9 +390,9 @@ fn detect(args: &DetectArgs) -> Result<()> {
             .detect(&depth, rgb.as_ref(), &opts)
             .with_context(here)?;
         if args.json {
-            println!("{}", frame_json(path, &depth, &result, &opts));
+            outln!("{}", frame_json(path, &depth, &result, &opts))?;
         } else {
-            print_frame_text(path, &depth, &result, &opts);
+            print_frame_text(path, &depth, &result, &opts)?;
         }
         if let Some(out) = &args.draw {
             let out = draw_path(out, path, args.frames.len());
@@ -584,16 +563,21 @@ fn frame_json(
     })
 }
 
-fn print_frame_text(path: &Path, depth: &DepthImage, result: &FrameResult, opts: &DetectOptions) {
+fn print_frame_text(
+    path: &Path,
+    depth: &DepthImage,
+    result: &FrameResult,
+    opts: &DetectOptions,
+) -> Result<()> {
     let Crop { top, left } = result.crop;
-    println!(
+    outln!(
         "{}: {}x{}, crop top {top} left {left}, {} grasp(s), {:.1} ms",
         path.display(),
         depth.width,
         depth.height,
         result.grasps.len(),
         ms(result.timings.total())
-    );
+    )?;
     for (i, g) in result.grasps.iter().enumerate() {
         let mut line = format!(
             "  #{}  row {:5.1}  col {:5.1}  angle {:6.1} deg  opening {:5.1} px  quality {:.3}",
@@ -617,12 +601,13 @@ fn print_frame_text(path: &Path, depth: &DepthImage, result: &FrameResult, opts:
                 None => line.push_str("  |  camera: no valid depth near the centre"),
             }
         }
-        println!("{line}");
+        outln!("{line}")?;
     }
+    Ok(())
 }
 
-/// Draws the frame (RGB if given, else colour-mapped depth), the crop
-/// window's outline in grey, and the grasps.
+/// Draws the frame (RGB if given, else depth coloured over the range inside the
+/// network window), the window's outline in grey, and the grasps.
 fn draw_frame(
     depth: &DepthImage,
     rgb: Option<&RgbImage>,
@@ -631,7 +616,7 @@ fn draw_frame(
 ) -> Result<()> {
     let mut img = match rgb {
         Some(rgb) => rgb.clone(),
-        None => draw::colourise_depth(depth),
+        None => draw::colourise_depth(depth, Some(result.crop)),
     };
     outline(&mut img, result.crop, [128, 128, 128]);
     let grasps: Vec<_> = result.grasps.iter().map(|g| g.to_core()).collect();
@@ -677,16 +662,16 @@ fn simulate(args: &SimArgs) -> Result<()> {
     if let Some(dir) = &args.export_dataset {
         let summary = sim::export::export_dataset(&cfg, dir)?;
         if args.json {
-            println!("{}", serde_json::to_string(&summary)?);
+            outln!("{}", serde_json::to_string(&summary)?)?;
         } else {
-            println!(
+            outln!(
                 "wrote {} sample(s) with {} rectangle(s) to {} ({} scene(s) skipped: no valid \
                  ground-truth grasp)",
                 summary.samples,
                 summary.rectangles,
                 dir.display(),
                 summary.skipped
-            );
+            )?;
         }
         return Ok(());
     }
@@ -715,17 +700,17 @@ fn simulate(args: &SimArgs) -> Result<()> {
             .collect())
     })?;
     if args.json {
-        println!("{}", serde_json::to_string(&report)?);
+        outln!("{}", serde_json::to_string(&report)?)?;
         return Ok(());
     }
-    println!(
+    outln!(
         "{} scene(s) from seed {}{}: {} success(es), success rate {:.1} %",
         report.scenes,
         args.seed,
         if args.no_noise { ", no noise" } else { "" },
         report.successes,
         100.0 * report.success_rate
-    );
+    )?;
     let mut reasons: Vec<(String, usize)> = Vec::new();
     for r in report.per_scene.iter().filter(|r| !r.success) {
         let name = r
@@ -740,9 +725,9 @@ fn simulate(args: &SimArgs) -> Result<()> {
     }
     reasons.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
     if !reasons.is_empty() {
-        println!("failures by reason:");
+        outln!("failures by reason:")?;
         for (name, count) in reasons {
-            println!("  {name:<24} {count}");
+            outln!("  {name:<24} {count}")?;
         }
     }
     Ok(())
@@ -917,10 +902,10 @@ fn bench(args: &BenchArgs) -> Result<()> {
                     .collect::<Vec<_>>(),
             },
         });
-        println!("{value}");
+        outln!("{value}")?;
         return Ok(());
     }
-    println!(
+    outln!(
         "{} ({precision}, embed {}), kernels {}, {} run(s) after {} warm-up, synthetic {}x{} \
          depth frame",
         path.display(),
@@ -930,29 +915,27 @@ fn bench(args: &BenchArgs) -> Result<()> {
         args.warmup,
         depth.width,
         depth.height
-    );
-    println!(
-        "latency per frame (prepare + infer + detect): median {median:.2} ms, p99 {p99:.2} ms"
-    );
-    println!(
+    )?;
+    outln!("latency per frame (prepare + infer + detect): median {median:.2} ms, p99 {p99:.2} ms")?;
+    outln!(
         "working memory: {working} bytes ({:.1} KiB)",
         working as f64 / 1024.0
-    );
-    println!("stages (median ms):");
+    )?;
+    outln!("stages (median ms):")?;
     for (name, m) in &stages {
-        println!("  {name:<12} {m:8.3}");
+        outln!("  {name:<12} {m:8.3}")?;
     }
     if sets.len() == 1 {
-        println!("kernels: portable only (no SIMD set detected on this CPU)");
+        outln!("kernels: portable only (no SIMD set detected on this CPU)")?;
     } else {
-        println!("kernels (median ms, speed-up over portable):");
+        outln!("kernels (median ms, speed-up over portable):")?;
         for (name, m) in &sets {
             let mark = if *name == selected.name {
                 " (selected)"
             } else {
                 ""
             };
-            println!("  {name:<16} {m:8.2}  {:5.2}x{mark}", portable_ms / m);
+            outln!("  {name:<16} {m:8.2}  {:5.2}x{mark}", portable_ms / m)?;
         }
     }
     Ok(())

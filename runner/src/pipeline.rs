@@ -28,11 +28,10 @@ use tfgrasp_core::points::{Observer, Phase};
 use tfgrasp_core::postprocess::PostParams;
 use tfgrasp_core::preprocess::{Crop, DepthFrame, RgbFrame};
 use tfgrasp_core::{BlobError, Engine, EngineError, Model, Plane, Precision};
-use tfgrasp_quantize::convert::AlignedBlob;
+use tfgrasp_host::blob::AlignedBlob;
 
 use crate::camera::{CameraGrasp, Intrinsics};
 use crate::frame::{DepthImage, FrameError, RgbImage};
-use crate::sim::grasp::robust_depth;
 
 /// Side of the network input and output maps, and pixels of one map (the core's constants).
 pub use tfgrasp_core::config::{IMAGE_SIZE as MAP_SIDE, MAP_PIXELS};
@@ -280,10 +279,7 @@ impl Detector<'static> {
     pub fn open(path: &Path) -> Result<Self, DetectError> {
         let blob = AlignedBlob::read(path).map_err(|e| DetectError::ModelFile {
             path: path.to_path_buf(),
-            message: match e.root_cause().downcast_ref::<std::io::Error>() {
-                Some(io) => io.to_string(),
-                None => format!("{e:#}"),
-            },
+            message: e.to_string(),
         })?;
         let blob: &'static AlignedBlob = Box::leak(Box::new(blob));
         Self::new(blob.as_bytes())
@@ -449,7 +445,7 @@ pub fn crop_for(depth: &DepthImage, opts: &DetectOptions) -> Result<Crop, Detect
 }
 
 /// The depth at the grasp centre: the centre pixel if it is valid, else the
-/// median of the valid depths around it ([`robust_depth`]: a 5x5 window,
+/// median of the valid depths around it ([`DepthImage::robust_depth`]: a 5x5 window,
 /// widened to 11x11 and 21x21 over larger holes).
 pub fn centre_depth(depth: &DepthImage, row: f32, col: f32) -> Option<f64> {
     if !(row.is_finite() && col.is_finite()) {
@@ -463,7 +459,7 @@ pub fn centre_depth(depth: &DepthImage, row: f32, col: f32) -> Option<f64> {
             }
         }
     }
-    robust_depth(depth, f64::from(col), f64::from(row))
+    depth.robust_depth(f64::from(col), f64::from(row))
 }
 
 /// Lifts a frame-pixel grasp into the optical frame at its centre depth.

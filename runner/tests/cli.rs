@@ -596,3 +596,68 @@ fn channel_and_size_mismatches_exit_2() {
         "depth only",
     );
 }
+
+/// Runs the binary with `args`, closing stdout after `lines` lines (`| head -n LINES`).
+fn run_closing_stdout(args: &[&str], lines: usize) -> (Option<i32>, String) {
+    tfgrasp_host::cli::run_closing_stdout(Command::new(BIN).args(args), lines).expect("run tfgrasp")
+}
+
+#[test]
+fn closed_stdout_exits_quietly_in_every_subcommand() {
+    let model = s(depth_model_int8());
+    let frame = cornell("pcd0100d.tiff");
+    let many: Vec<&str> = std::iter::repeat_n(s(&frame), 12).collect();
+    let export = scratch("pipe-export");
+    let cases: Vec<(Vec<&str>, usize)> = vec![
+        // `tfgrasp detect <many frames> | head -1`: frames go on after the reader left.
+        ([&["detect", "--model", model][..], &many].concat(), 1),
+        (
+            [&["detect", "--model", model, "--json"][..], &many].concat(),
+            1,
+        ),
+        (vec!["sim", "--model", model, "--scenes", "2"], 0),
+        (vec!["sim", "--model", model, "--scenes", "1", "--json"], 0),
+        (
+            vec!["sim", "--scenes", "1", "--export-dataset", s(&export)],
+            0,
+        ),
+        (
+            vec!["bench", "--model", model, "--runs", "1", "--warmup", "0"],
+            0,
+        ),
+    ];
+    for (args, lines) in &cases {
+        let (code, err) = run_closing_stdout(args, *lines);
+        assert_eq!(code, Some(141), "{args:?}: exit {code:?}, stderr {err}");
+        assert!(
+            err.is_empty(),
+            "{args:?}: nothing on stderr expected: {err}"
+        );
+    }
+    // Help text through a closed pipe: clap's printer, quiet too.
+    let (code, err) = run_closing_stdout(&["detect", "--help"], 0);
+    assert!(matches!(code, Some(0 | 141)), "exit {code:?}: {err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn rgb_takes_one_value_per_flag() {
+    let depth = cornell("pcd0100d.tiff");
+    let rgb = cornell("pcd0100r.png");
+    let (depth, rgb) = (s(&depth), s(&rgb));
+    let detect = |args: &[&str]| run(&[&["detect", "--model", s(rgbd_model())], args].concat());
+    // `--rgb a.png d.tiff` once swallowed the depth frame; now d.tiff is the frame.
+    let lines = json_lines(&ok(detect(&["--rgb", rgb, depth, "--json"])));
+    assert_eq!(lines.len(), 1);
+    assert_eq!(lines[0]["frame"], depth);
+    // Two frames, two --rgb flags.
+    let two = ok(detect(&[
+        "--rgb", rgb, "--rgb", rgb, depth, depth, "--json",
+    ]));
+    assert_eq!(json_lines(&two).len(), 2);
+    // Two RGB frames for one depth frame: a clear count mismatch.
+    fails_with(
+        detect(&["--rgb", rgb, "--rgb", rgb, depth]),
+        "2 RGB frame(s) for 1 depth frame(s)",
+    );
+}

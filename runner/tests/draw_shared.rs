@@ -5,7 +5,14 @@
 use std::path::PathBuf;
 
 use tfgrasp::draw::{colourise_depth, draw_grasps, save_png, DrawGrasp, JAW_COLOUR};
-use tfgrasp::frame::{load_depth, load_rgb};
+use tfgrasp::frame::{load_depth, load_rgb, RgbImage};
+use tfgrasp_core::preprocess::Crop;
+
+/// The network window of pcd0100 at the reference's crop (centre row 302, col 285).
+const PCD0100_WINDOW: Crop = Crop {
+    top: 190,
+    left: 173,
+};
 
 fn shared() -> PathBuf {
     let dir = std::env::var_os("TFGRASP_SHARED")
@@ -86,7 +93,7 @@ fn cornell_frame_with_grasps_draws_the_annotated_rectangle() {
         .map(PathBuf::from)
         .unwrap_or_else(|| std::env::temp_dir().join("tfgrasp-draw-test.png"));
 
-    let mut img = colourise_depth(&depth);
+    let mut img = colourise_depth(&depth, Some(PCD0100_WINDOW));
     draw_grasps(&mut img, &grasps);
     // The jaw edge at the annotation's first end is drawn.
     let mid = [
@@ -105,4 +112,37 @@ fn cornell_frame_with_grasps_draws_the_annotated_rectangle() {
     rgb.check_matches(&depth).unwrap();
     draw_grasps(&mut rgb, &grasps);
     save_png(&rgb, &out.with_extension("rgb.png")).unwrap();
+}
+
+/// Colour distance (sum of channel differences) between two pixels of `img`.
+fn colour_distance(img: &RgbImage, a: (usize, usize), b: (usize, usize)) -> i32 {
+    let (pa, pb) = (img.get(a.0, a.1).unwrap(), img.get(b.0, b.1).unwrap());
+    pa.iter()
+        .zip(&pb)
+        .map(|(x, y)| (i32::from(*x) - i32::from(*y)).abs())
+        .sum()
+}
+
+#[test]
+fn cornell_object_stands_out_when_coloured_by_the_window() {
+    let depth = load_depth(&shared().join("data/cornell/01/pcd0100d.tiff")).unwrap();
+    let rect = first_positive_rectangle();
+    // The annotated grasp's centre lies on the object; the window's top-left corner
+    // is table.
+    let object = (
+        (rect.iter().map(|p| p[0]).sum::<f32>() / 4.0).round() as usize,
+        (rect.iter().map(|p| p[1]).sum::<f32>() / 4.0).round() as usize,
+    );
+    let table = (PCD0100_WINDOW.top + 10, PCD0100_WINDOW.left + 10);
+    let whole = colour_distance(&colourise_depth(&depth, None), object, table);
+    let window = colour_distance(
+        &colourise_depth(&depth, Some(PCD0100_WINDOW)),
+        object,
+        table,
+    );
+    println!("object vs table colour distance: whole-frame range {whole}, window range {window}");
+    assert!(
+        window > 150 && window > 3 * whole,
+        "whole {whole}, window {window}"
+    );
 }

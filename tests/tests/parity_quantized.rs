@@ -5,8 +5,8 @@ mod common;
 use common::*;
 use tfgrasp_core::postprocess::PostParams;
 use tfgrasp_core::{Engine, Grasp, Model, Precision};
+use tfgrasp_host::blob::AlignedBlob;
 use tfgrasp_quantize::calibrate::{Calibrator, Method};
-use tfgrasp_quantize::convert::AlignedBlob;
 use tfgrasp_quantize::dataset::{list_samples, load_sample, DatasetSpec};
 
 const HEADS: [&str; 4] = ["pos", "cos", "sin", "width"];

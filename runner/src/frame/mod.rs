@@ -89,6 +89,35 @@ impl DepthImage {
         self.metres.iter().filter(|d| is_valid_depth(**d)).count()
     }
 
+    /// The median of the valid (finite, positive) depths in the `(2r+1)²` window
+    /// around `(col, row)`, widening the window (r = 2, 5, 10) until one is found;
+    /// `None` if none is, or for non-finite coordinates.
+    pub fn robust_depth(&self, col: f64, row: f64) -> Option<f64> {
+        if !(col.is_finite() && row.is_finite()) {
+            return None;
+        }
+        let (c, r) = (col.round() as i64, row.round() as i64);
+        let mut v: Vec<f32> = Vec::new();
+        for radius in [2i64, 5, 10] {
+            v.clear();
+            for rr in r.saturating_sub(radius)..=r.saturating_add(radius) {
+                for cc in c.saturating_sub(radius)..=c.saturating_add(radius) {
+                    let (Ok(rr), Ok(cc)) = (usize::try_from(rr), usize::try_from(cc)) else {
+                        continue;
+                    };
+                    if let Some(d) = self.get(rr, cc).filter(|d| is_valid_depth(*d)) {
+                        v.push(d);
+                    }
+                }
+            }
+            if !v.is_empty() {
+                let mid = v.len() / 2;
+                return Some(f64::from(*v.select_nth_unstable_by(mid, f32::total_cmp).1));
+            }
+        }
+        None
+    }
+
     /// Checks the decoded samples and normalises every missing reading to NaN.
     fn finish(width: usize, height: usize, mut metres: Vec<f32>) -> Result<Self, FrameError> {
         if metres.len() != width * height {
@@ -503,6 +532,25 @@ mod tests {
             DepthImage::finish(3, 1, vec![f32::NAN, -1.0, f32::INFINITY]),
             Err(FrameError::AllInvalid)
         ));
+    }
+
+    #[test]
+    fn robust_depth_widens_the_window_over_holes() {
+        let mut metres = vec![f32::NAN; 40 * 40];
+        // Three valid depths 4 pixels from (20, 20): outside the 5x5 window, inside 11x11.
+        for (i, d) in [(16usize, 0.5f32), (17, 0.9), (18, 0.7)] {
+            metres[24 * 40 + i] = d;
+        }
+        let depth = DepthImage {
+            width: 40,
+            height: 40,
+            metres,
+        };
+        assert_eq!(depth.robust_depth(20.0, 20.0), Some(f64::from(0.7f32)));
+        // From a corner, the window is clipped to the frame and finds nothing.
+        assert_eq!(depth.robust_depth(0.0, 0.0), None);
+        assert_eq!(depth.robust_depth(-1.0e30, 3.0), None);
+        assert_eq!(depth.robust_depth(f64::NAN, 3.0), None);
     }
 
     #[test]

@@ -441,8 +441,7 @@ mod tests {
                     (rect[0][1] + rect[2][1]) / 2.0,
                 ];
                 let table = depth.get(2, 2).unwrap_or(f32::NAN); // (row, col)
-                let d =
-                    super::super::grasp::robust_depth(&depth, c[0] as f64, c[1] as f64).unwrap();
+                let d = depth.robust_depth(c[0] as f64, c[1] as f64).unwrap();
                 assert!(
                     table.is_nan() || (d as f32) < table,
                     "centre depth {d} vs table {table}"

@@ -43,38 +43,10 @@ pub const DESCENT_M: f64 = 0.02;
 /// the fingertips reach 5 mm below the grasp line, plus 3 mm.
 pub const TIP_CLEARANCE_M: f64 = 0.008;
 
-/// The median of the valid (finite, > 0) depths in the `(2r+1)²` window
-/// around `(col, row)`, widening the window (r = 2, 5, 10) until one is found.
-pub fn robust_depth(depth: &DepthImage, col: f64, row: f64) -> Option<f64> {
-    if !(col.is_finite() && row.is_finite()) {
-        return None;
-    }
-    let (c, r) = (col.round() as i64, row.round() as i64);
-    for radius in [2i64, 5, 10] {
-        let mut v: Vec<f32> = Vec::new();
-        for rr in (r - radius)..=(r + radius) {
-            for cc in (c - radius)..=(c + radius) {
-                if rr < 0 || cc < 0 || rr >= depth.height as i64 || cc >= depth.width as i64 {
-                    continue;
-                }
-                let d = depth.metres[rr as usize * depth.width + cc as usize];
-                if d.is_finite() && d > 0.0 {
-                    v.push(d);
-                }
-            }
-        }
-        if !v.is_empty() {
-            v.sort_by(f32::total_cmp);
-            return Some(v[v.len() / 2] as f64);
-        }
-    }
-    None
-}
-
 /// Plans the executed grasp for a detection in the frame `depth` (same size as
 /// the intrinsics), seen by a camera at `camera` (base → optical frame).
 ///
-/// * Surface depth: [`robust_depth`] at the centre pixel (median of a 5x5
+/// * Surface depth: [`DepthImage::robust_depth`] at the centre pixel (median of a 5x5
 ///   window, widened over holes).
 /// * Grasp height: the deprojected surface point lowered by
 ///   `clamp(d_out - d_centre - TIP_CLEARANCE_M, 0, DESCENT_M)`, where `d_out`
@@ -102,13 +74,13 @@ pub fn grasp_from_pixels(
     {
         return None;
     }
-    let d_centre = robust_depth(depth, col, row)?;
+    let d_centre = depth.robust_depth(col, row)?;
     let cam = k.grasp_in_camera(row, col, angle, length, d_centre);
     let reach = 1.2 * length / 2.0 + 3.0;
     let (dc, dr) = (angle.cos() * reach, -angle.sin() * reach);
     let outside = [
-        robust_depth(depth, col + dc, row + dr),
-        robust_depth(depth, col - dc, row - dr),
+        depth.robust_depth(col + dc, row + dr),
+        depth.robust_depth(col - dc, row - dr),
     ];
     let d_out = outside.iter().flatten().copied().fold(f64::NAN, f64::max);
     let descent = if d_out.is_finite() {

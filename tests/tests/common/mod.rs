@@ -6,8 +6,9 @@ use std::path::PathBuf;
 
 use tfgrasp_core::points::{Observer, Point};
 use tfgrasp_core::{Engine, Model, ModelConfig, Precision};
+use tfgrasp_host::blob::AlignedBlob;
 use tfgrasp_quantize::checkpoint;
-use tfgrasp_quantize::convert::{build_blob, AlignedBlob};
+use tfgrasp_quantize::convert::build_blob;
 
 /// `$TFGRASP_SHARED`, or `../shared` beside the workspace. Panics (fails the
 /// test) with the path when it is missing: CI must not skip parity.
