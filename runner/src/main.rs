@@ -475,7 +475,7 @@ fn firmware_report(args: &FirmwareReportArgs) -> Result<()> {
         "frame_bytes": mem("frame"),
         "instructions_by_phase": phases,
     });
-    println!("{value}");
+    outln!("{value}")?;
     Ok(())
 }
 

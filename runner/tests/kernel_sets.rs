@@ -10,7 +10,8 @@ use tfgrasp::firmware::random_checkpoint;
 use tfgrasp::frame::load_depth;
 use tfgrasp::pipeline::{kernel_sets, DetectOptions, Detector, FrameResult};
 use tfgrasp_core::{ModelConfig, Precision};
-use tfgrasp_quantize::convert::{build_blob, AlignedBlob};
+use tfgrasp_host::blob::AlignedBlob;
+use tfgrasp_quantize::convert::build_blob;
 
 fn shared() -> PathBuf {
     let dir = std::env::var_os("TFGRASP_SHARED")
