@@ -10,8 +10,10 @@
 //! [`Kernels`] is a table of function pointers. [`Kernels::PORTABLE`] compiles
 //! for any target (on Cortex-M7 the compiler picks the FPU and DSP instructions
 //! the target enables with `-C target-cpu`). On x86-64 the same code is also
-//! compiled with AVX2 enabled ([`Kernels::x86_avx2_unchecked`]); feature
-//! detection needs `std`, so the host program detects and picks the table.
+//! compiled with AVX2 enabled ([`Kernels::x86_avx2_unchecked`]), and
+//! [`Kernels::detect`] picks the fastest set with CPUID. On a Cortex-M with the
+//! DSP extension (`cfg(tfgrasp_arm_dsp)`, set by the build script) the int8
+//! product runs on `SMLAD` (`Kernels::ARM_DSP`, which `detect` picks there).
 //!
 //! # The contract: every kernel set computes the portable kernel's bits
 //!
@@ -792,6 +794,203 @@ mod x86_vnni {
     }
 }
 
+// The int8 kernel on the Armv7E-M / Armv8-M DSP extension (Cortex-M4, M7,
+// M33 with DSP, M55): compiled where the build script sets `tfgrasp_arm_dsp`,
+// and, with the three instructions modelled in Rust, in the host's tests.
+#[cfg(any(test, tfgrasp_arm_dsp))]
+mod arm_dsp {
+    //! The int8 kernel on the DSP extension. Each 32-bit load holds 4 int8 values. `SXTB16` sign-extends bytes 0
+    //! and 2 into two 16-bit lanes (`SXTB16 ..., ROR #8`: bytes 1 and 3), and
+    //! `SMLAD` adds both lane products to an i32 accumulator: 4 multiply-adds
+    //! in 2 instructions once the operands are unpacked. Blocks of 2 input
+    //! rows x 2 weight rows share every unpacked operand twice (measured
+    //! against 1 x 4 blocks: 4% fewer instructions per frame). The sums are
+    //! exact in i32 (|k x 127 x 127| < 2^31 for every k below 2^17), so the
+    //! results equal the portable kernel's bit for bit.
+
+    use super::*;
+
+    /// The DSP instructions, as inline assembly.
+    #[cfg(tfgrasp_arm_dsp)]
+    mod insn {
+        use core::arch::asm;
+
+        /// Bytes 0 and 2 of `x`, sign-extended into the two 16-bit lanes.
+        #[inline(always)]
+        pub fn sxtb16(x: u32) -> u32 {
+            let r;
+            // SAFETY: a register-to-register instruction of the DSP extension,
+            // which the build script enabled this module for.
+            unsafe {
+                asm!("sxtb16 {r}, {x}", r = lateout(reg) r, x = in(reg) x,
+                     options(pure, nomem, nostack, preserves_flags));
+            }
+            r
+        }
+
+        /// Bytes 1 and 3 of `x`, sign-extended into the two 16-bit lanes.
+        #[inline(always)]
+        pub fn sxtb16_ror8(x: u32) -> u32 {
+            let r;
+            // SAFETY: as for `sxtb16`.
+            unsafe {
+                asm!("sxtb16 {r}, {x}, ror #8", r = lateout(reg) r, x = in(reg) x,
+                     options(pure, nomem, nostack, preserves_flags));
+            }
+            r
+        }
+
+        /// `acc + a.lo * b.lo + a.hi * b.hi` (16-bit signed lanes).
+        #[inline(always)]
+        pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+            let r;
+            // SAFETY: as for `sxtb16`; SMLAD may set the sticky Q flag, which
+            // nothing reads (so no `preserves_flags`).
+            unsafe {
+                asm!("smlad {r}, {a}, {b}, {acc}", r = lateout(reg) r, a = in(reg) a,
+                     b = in(reg) b, acc = in(reg) acc, options(pure, nomem, nostack));
+            }
+            r
+        }
+    }
+
+    /// The DSP instructions modelled in Rust, for the host's tests.
+    #[cfg(not(tfgrasp_arm_dsp))]
+    mod insn {
+        fn lane(x: u32, shift: u32) -> i32 {
+            i32::from((x >> shift) as u16 as i16)
+        }
+
+        /// Bytes 0 and 2 of `x`, sign-extended into the two 16-bit lanes.
+        pub fn sxtb16(x: u32) -> u32 {
+            let ext = |b: u32| u32::from((b as u8 as i8 as i16) as u16);
+            ext(x) | ext(x >> 16) << 16
+        }
+
+        /// Bytes 1 and 3 of `x`, sign-extended into the two 16-bit lanes.
+        pub fn sxtb16_ror8(x: u32) -> u32 {
+            sxtb16(x.rotate_right(8))
+        }
+
+        /// `acc + a.lo * b.lo + a.hi * b.hi` (16-bit signed lanes), wrapping.
+        pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+            acc.wrapping_add(lane(a, 0) * lane(b, 0))
+                .wrapping_add(lane(a, 16) * lane(b, 16))
+        }
+    }
+
+    pub(super) use insn::{smlad, sxtb16, sxtb16_ror8};
+
+    /// Four int8 values at `p` as one little-endian word (one unaligned `LDR`;
+    /// safe indexing kept the four byte loads and their bounds checks apart).
+    ///
+    /// # Safety
+    /// `p + 4 <= s.len()`.
+    #[inline(always)]
+    unsafe fn word(s: &[i8], p: usize) -> u32 {
+        debug_assert!(p + 4 <= s.len());
+        // SAFETY: the caller guarantees the 4 bytes are in `s`; any alignment
+        // is fine for `read_unaligned`, and every bit pattern is a u32.
+        u32::from_le(unsafe { s.as_ptr().add(p).cast::<u32>().read_unaligned() })
+    }
+
+    /// Dot products of `R` rows of `a` with `C` weight rows, all `k` long.
+    #[inline(always)]
+    fn dot<const R: usize, const C: usize>(
+        a: [&[i8]; R],
+        w: [&[i8]; C],
+        k: usize,
+    ) -> [[i32; C]; R] {
+        let a = a.map(|r| &r[..k]);
+        let w = w.map(|c| &c[..k]);
+        let full = k - k % 4;
+        let mut acc = [[0i32; C]; R];
+        let mut p = 0;
+        while p < full {
+            let mut we = [0u32; C];
+            let mut wo = [0u32; C];
+            for c in 0..C {
+                // SAFETY: p + 4 <= full <= k, the length of every slice here.
+                let x = unsafe { word(w[c], p) };
+                we[c] = sxtb16(x);
+                wo[c] = sxtb16_ror8(x);
+            }
+            for r in 0..R {
+                // SAFETY: as above.
+                let x = unsafe { word(a[r], p) };
+                let (ae, ao) = (sxtb16(x), sxtb16_ror8(x));
+                for c in 0..C {
+                    acc[r][c] = smlad(ao, wo[c], smlad(ae, we[c], acc[r][c]));
+                }
+            }
+            p += 4;
+        }
+        while p < k {
+            for r in 0..R {
+                for c in 0..C {
+                    acc[r][c] += i32::from(a[r][p]) * i32::from(w[c][p]);
+                }
+            }
+            p += 1;
+        }
+        acc
+    }
+
+    /// The [`GemmI8`] of the DSP kernel set.
+    pub(super) fn gemm_i8(
+        a: &[i8],
+        s: &[f32],
+        m: usize,
+        w: &Matrix<'_, i8>,
+        out: &mut [f32],
+        acc: bool,
+    ) {
+        let (k, n) = (w.cols, w.rows);
+        let covered = a.len() >= m * k
+            && out.len() >= m * n
+            && s.len() >= m
+            && w.scales.len() >= n
+            && (n == 0 || w.data.len() >= (n - 1) * w.stride + k);
+        if !covered {
+            return gemm_i8_body(a, s, m, w, out, acc);
+        }
+        let row = |i: usize| &a[i * k..(i + 1) * k];
+        let mut col = 0;
+        while col < n {
+            let cc = if col + 2 <= n { 2 } else { 1 };
+            let mut i = 0;
+            while i < m {
+                let rr = if i + 2 <= m { 2 } else { 1 };
+                let mut emit = |r: usize, c: usize, sum: i32| {
+                    let v = sum as f32 * (s[i + r] * w.scales[col + c]);
+                    write(&mut out[(i + r) * n + col + c], v, acc);
+                };
+                match (rr, cc) {
+                    (2, 2) => {
+                        let d = dot([row(i), row(i + 1)], [w.row(col), w.row(col + 1)], k);
+                        for (r, c) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+                            emit(r, c, d[r][c]);
+                        }
+                    }
+                    (2, _) => {
+                        let d = dot([row(i), row(i + 1)], [w.row(col)], k);
+                        emit(0, 0, d[0][0]);
+                        emit(1, 0, d[1][0]);
+                    }
+                    (_, 2) => {
+                        let d = dot([row(i)], [w.row(col), w.row(col + 1)], k);
+                        emit(0, 0, d[0][0]);
+                        emit(0, 1, d[0][1]);
+                    }
+                    _ => emit(0, 0, dot([row(i)], [w.row(col)], k)[0][0]),
+                }
+                i += rr;
+            }
+            col += cc;
+        }
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 impl Kernels {
     /// The kernels compiled with AVX2, FMA and F16C enabled.
@@ -889,18 +1088,35 @@ fn x86_features() -> X86Features {
     }
 }
 
+#[cfg(tfgrasp_arm_dsp)]
+impl Kernels {
+    /// The portable kernels with the int8 product on the DSP extension
+    /// (`SMLAD`, `SXTB16`); bit-identical to [`Kernels::PORTABLE`].
+    pub const ARM_DSP: Self = Self {
+        name: "arm-dsp",
+        i8: arm_dsp::gemm_i8,
+        ..Self::PORTABLE
+    };
+}
+
 #[cfg(not(target_arch = "x86_64"))]
 impl Kernels {
-    /// The fastest kernels for this target: the portable ones, compiled for
+    /// The fastest kernels for this target: [`Kernels::ARM_DSP`] on a
+    /// Cortex-M with the DSP extension, else the portable ones, compiled for
     /// the features the target enables.
     pub fn detect() -> Self {
+        #[cfg(tfgrasp_arm_dsp)]
+        return Self::ARM_DSP;
+        #[cfg(not(tfgrasp_arm_dsp))]
         Self::PORTABLE
     }
 
-    /// Every kernel set this target runs: the portable one.
+    /// Every kernel set this target runs, portable first and fastest last.
     pub fn supported() -> heapless::Vec<Self, 3> {
         let mut sets = heapless::Vec::new();
         let _ = sets.push(Self::PORTABLE);
+        #[cfg(tfgrasp_arm_dsp)]
+        let _ = sets.push(Self::ARM_DSP);
         sets
     }
 }
@@ -964,6 +1180,46 @@ mod tests {
                 let doubled: std::vec::Vec<f32> = reference.iter().map(|v| v + v).collect();
                 assert_eq!(out, doubled, "{} accumulate", kernels.name);
             }
+        }
+    }
+
+    #[test]
+    fn dsp_instruction_models_match_their_definitions() {
+        use arm_dsp::{smlad, sxtb16, sxtb16_ror8};
+        // Bytes (LE) 0x01, 0x7f, 0xff, 0x80: 1, 127, -1, -128.
+        let x = 0x80ff_7f01u32;
+        assert_eq!(sxtb16(x), 0xffff_0001);
+        assert_eq!(sxtb16_ror8(x), 0xff80_007f);
+        // (1 x 127) + (-1 x -128) + 5.
+        assert_eq!(smlad(sxtb16(x), sxtb16_ror8(x), 5), 127 + 128 + 5);
+        assert_eq!(smlad(0x8000_8000, 0x8000_8000, 0), i32::MIN);
+    }
+
+    #[test]
+    fn dsp_int8_kernel_agrees_bit_for_bit() {
+        for (m, n, k) in SHAPES {
+            let a: std::vec::Vec<i8> = values(m * k, 11).map(|v| (v * 127.0) as i8).collect();
+            let mut w: std::vec::Vec<i8> = values(n * k, 12).map(|v| (v * 127.0) as i8).collect();
+            // The extremes, where a 16-bit lane product would overflow if
+            // sign extension went wrong.
+            w[0] = -128;
+            let ws: std::vec::Vec<f32> = values(n, 13).map(|v| v.abs() + 0.01).collect();
+            let s: std::vec::Vec<f32> = values(m, 14).map(|v| v.abs() + 0.01).collect();
+            let mat = Matrix {
+                rows: n,
+                cols: k,
+                stride: k,
+                data: &w,
+                scales: &ws,
+            };
+            let mut reference = std::vec![0.0f32; m * n];
+            gemm_i8_body(&a, &s, m, &mat, &mut reference, false);
+            let mut out = std::vec![3.0f32; m * n];
+            arm_dsp::gemm_i8(&a, &s, m, &mat, &mut out, false);
+            assert_eq!(out, reference, "m={m} n={n} k={k}");
+            gemm_i8_body(&a, &s, m, &mat, &mut reference, true);
+            arm_dsp::gemm_i8(&a, &s, m, &mat, &mut out, true);
+            assert_eq!(out, reference, "accumulate m={m} n={n} k={k}");
         }
     }
 

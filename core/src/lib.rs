@@ -18,7 +18,7 @@
 //!   modules; [`network::Network::load`] is the single definition of the
 //!   order in which a blob stores them.
 //! - [`plan`]: the fixed memory plan, every buffer of a frame at a fixed offset.
-//! - [`kernels`]: the matrix kernels (portable, AVX2, AVX-512 VNNI), the one
+//! - [`kernels`]: the matrix kernels (portable, AVX2, AVX-512 VNNI, Arm DSP), the one
 //!   place where matrices are multiplied.
 //! - [`numerics`]: what each precision stores and how it converts.
 //! - `forward` (private): the forward pass, written once for all precisions.

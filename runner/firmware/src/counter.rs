@@ -11,10 +11,17 @@ use core::sync::atomic::{AtomicU32, Ordering};
 
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m::peripheral::{SCB, SYST};
+#[cfg(not(feature = "profile"))]
 use cortex_m_rt::exception;
 
-/// SysTick reload value: the full 24-bit range.
-const RELOAD: u32 = 0x00FF_FFFF;
+/// SysTick reload value: the full 24-bit range, or with the `profile`
+/// feature a period of 10,000 ticks (400,000 instructions), each wrap taking
+/// a sample of the interrupted program counter.
+const RELOAD: u32 = if cfg!(feature = "profile") {
+    9_999
+} else {
+    0x00FF_FFFF
+};
 /// Iterations of the calibration loop.
 const CALIBRATION_LOOPS: u32 = 1_000_000;
 /// Instructions the calibration loop executes (`subs` and `bne` per iteration).
@@ -22,9 +29,48 @@ pub const CALIBRATION_INSTRUCTIONS: u64 = 2 * CALIBRATION_LOOPS as u64;
 
 static WRAPS: AtomicU32 = AtomicU32::new(0);
 
+#[cfg(not(feature = "profile"))]
 #[exception]
 fn SysTick() {
     WRAPS.fetch_add(1, Ordering::Relaxed);
+}
+
+/// Program-counter samples, one per SysTick wrap (`profile` feature).
+#[cfg(feature = "profile")]
+pub mod profile {
+    use core::sync::atomic::{AtomicU32, Ordering};
+
+    /// Most samples kept.
+    pub const CAPACITY: usize = 16_384;
+
+    static SAMPLES: [AtomicU32; CAPACITY] = [const { AtomicU32::new(0) }; CAPACITY];
+
+    // SysTick, in place of cortex-m-rt's handler: the interrupted PC is word 6
+    // of the exception frame on the main stack (the only stack this program
+    // uses); `sample` returns straight to the interrupted code.
+    core::arch::global_asm!(
+        ".global SysTick",
+        ".type SysTick,%function",
+        ".thumb_func",
+        "SysTick:",
+        "mrs r0, msp",
+        "ldr r0, [r0, #24]",
+        "b {sample}",
+        sample = sym sample,
+    );
+
+    extern "C" fn sample(pc: u32) {
+        let n = super::WRAPS.fetch_add(1, Ordering::Relaxed) as usize;
+        if let Some(slot) = SAMPLES.get(n) {
+            slot.store(pc, Ordering::Relaxed);
+        }
+    }
+
+    /// The samples taken so far.
+    pub fn samples() -> impl Iterator<Item = u32> {
+        let n = (super::WRAPS.load(Ordering::Relaxed) as usize).min(CAPACITY);
+        SAMPLES[..n].iter().map(|s| s.load(Ordering::Relaxed))
+    }
 }
 
 /// Starts SysTick on the core clock, interrupting at every wrap.

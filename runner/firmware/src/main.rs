@@ -16,6 +16,7 @@
 //! phase <name> <ticks>             (set_input, each forward phase, detect)
 //! grasp <row> <col> <angle> <length> <jaw> <quality>   (frame pixels)
 //! memory arena=<B> stack=<B> image=<B> blob=<B> ram=<B> frame=<B>
+//! sample <pc>                      (`profile` feature: one per 400,000 instructions)
 //! done
 //! ```
 //!
@@ -196,6 +197,10 @@ fn run(out: &mut impl Write) -> Result<(), Failure> {
         image::static_ram_bytes(),
         frame.values.len() * 4,
     )?;
+    #[cfg(feature = "profile")]
+    for pc in counter::profile::samples() {
+        writeln!(out, "sample {pc:08x}")?;
+    }
     writeln!(out, "done")?;
     Ok(())
 }

@@ -1,0 +1,19 @@
+//! Sets `cfg(tfgrasp_arm_dsp)` where the Arm DSP extension (`SMLAD`,
+//! `SXTB16`) is certain: every Armv7E-M target (`thumbv7em-*`: Cortex-M4, M7),
+//! and Armv8-M Mainline built for a core that always has it (Cortex-M55, M85)
+//! or with `+dsp`. Arm target features are not visible to `cfg(target_feature)`
+//! on stable Rust, hence this script.
+
+fn main() {
+    println!("cargo::rustc-check-cfg=cfg(tfgrasp_arm_dsp)");
+    println!("cargo::rerun-if-changed=build.rs");
+    let target = std::env::var("TARGET").unwrap_or_default();
+    let flags = std::env::var("CARGO_ENCODED_RUSTFLAGS").unwrap_or_default();
+    let v8m_dsp = target.starts_with("thumbv8m.main")
+        && ["cortex-m55", "cortex-m85", "+dsp"]
+            .iter()
+            .any(|f| flags.contains(f));
+    if target.starts_with("thumbv7em") || v8m_dsp {
+        println!("cargo::rustc-cfg=tfgrasp_arm_dsp");
+    }
+}
