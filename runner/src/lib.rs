@@ -5,6 +5,7 @@
 pub mod camera;
 pub mod draw;
 pub mod firmware;
+pub mod focus;
 pub mod frame;
 pub mod pipeline;
 pub mod sim;

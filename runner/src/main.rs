@@ -20,6 +20,7 @@ use tfgrasp_host::{cli, outln};
 use tfgrasp::camera::Intrinsics;
 use tfgrasp::draw::{self, ColourMap};
 use tfgrasp::firmware;
+use tfgrasp::focus;
 use tfgrasp::frame::{self, DepthImage, FrameError, RgbImage};
 use tfgrasp::pipeline::{
     self, phase_name, DetectOptions, Detector, FrameResult, Timings, MAP_SIDE, MAX_GRASPS,
@@ -196,6 +197,10 @@ struct SimArgs {
     /// running the network.
     #[arg(long, value_name = "DIR", conflicts_with = "draw")]
     export_dataset: Option<PathBuf>,
+    /// Keep the crop at the frame centre instead of centring it on the largest
+    /// object standing on the table.
+    #[arg(long)]
+    fixed_crop: bool,
 }
 
 #[derive(Args)]
@@ -209,6 +214,9 @@ struct BenchArgs {
     /// Untimed warm-up runs before the timed ones.
     #[arg(long, value_name = "N", default_value_t = 5)]
     warmup: u32,
+    /// Time only the selected kernel set (skip the comparison with the others).
+    #[arg(long)]
+    selected_only: bool,
     /// Print the result as JSON.
     #[arg(long)]
     json: bool,
@@ -686,6 +694,14 @@ fn simulate(args: &SimArgs) -> Result<()> {
         ..DetectOptions::default()
     };
     let report = sim::run(&cfg, |depth| {
+        let opts = DetectOptions {
+            crop_centre: if args.fixed_crop {
+                None
+            } else {
+                focus::object_centre(depth)
+            },
+            ..opts
+        };
         let result = detector.detect(depth, None, &opts)?;
         Ok(result
             .grasps
@@ -826,7 +842,8 @@ fn bench(args: &BenchArgs) -> Result<()> {
     let depth = synthetic_frame();
     let selected = detector.kernels();
     let timings = time_runs(&mut detector, &depth, args.warmup, args.runs)?;
-    let mut totals: Vec<f64> = timings.iter().map(|t| ms(t.total())).collect();
+    let runs_ms: Vec<f64> = timings.iter().map(|t| ms(t.total())).collect();
+    let mut totals = runs_ms.clone();
     let median = median_ms(&mut totals);
     let p99 = p99_ms(&mut totals);
 
@@ -859,6 +876,9 @@ fn bench(args: &BenchArgs) -> Result<()> {
             sets.push((kernels.name, median));
             continue;
         }
+        if args.selected_only {
+            continue;
+        }
         detector.set_kernels(kernels);
         let runs = time_runs(&mut detector, &depth, args.warmup.min(2), args.runs)?;
         sets.push((
@@ -867,11 +887,12 @@ fn bench(args: &BenchArgs) -> Result<()> {
         ));
     }
     detector.set_kernels(selected);
+    // Absent with --selected-only unless the selected set is the portable one.
     let portable_ms = sets
         .iter()
         .find(|(name, _)| *name == Kernels::PORTABLE.name)
-        .map_or(median, |s| s.1);
-    let speedup = portable_ms / median;
+        .map(|s| s.1);
+    let speedup = portable_ms.map(|p| p / median);
     let cfg = *detector.model().config();
     let working = detector.working_bytes();
     let precision = precision_name(detector.precision());
@@ -886,6 +907,7 @@ fn bench(args: &BenchArgs) -> Result<()> {
             "warmup": args.warmup,
             "median_ms": median,
             "p99_ms": p99,
+            "runs_ms": runs_ms,
             "working_memory_bytes": working,
             "stages": stages
                 .iter()
@@ -925,7 +947,9 @@ fn bench(args: &BenchArgs) -> Result<()> {
     for (name, m) in &stages {
         outln!("  {name:<12} {m:8.3}")?;
     }
-    if sets.len() == 1 {
+    if args.selected_only {
+        outln!("kernels: {} only (--selected-only)", selected.name)?;
+    } else if sets.len() == 1 {
         outln!("kernels: portable only (no SIMD set detected on this CPU)")?;
     } else {
         outln!("kernels (median ms, speed-up over portable):")?;
@@ -935,7 +959,8 @@ fn bench(args: &BenchArgs) -> Result<()> {
             } else {
                 ""
             };
-            outln!("  {name:<16} {m:8.2}  {:5.2}x{mark}", portable_ms / m)?;
+            let portable = portable_ms.unwrap_or(*m);
+            outln!("  {name:<16} {m:8.2}  {:5.2}x{mark}", portable / m)?;
         }
     }
     Ok(())

@@ -402,6 +402,38 @@ fn sim_json_is_valid_and_reproducible() {
 }
 
 #[test]
+fn sim_crop_follows_the_scene_unless_fixed() {
+    let scenes = |extra: &[&str]| -> Vec<Value> {
+        let mut args = vec![
+            "sim",
+            "--model",
+            s(depth_model()),
+            "--scenes",
+            "4",
+            "--seed",
+            "1",
+        ];
+        args.extend_from_slice(extra);
+        args.push("--json");
+        let v: Value = serde_json::from_str(stdout(&ok(run(&args))).trim()).expect("sim json");
+        v["per_scene"].as_array().unwrap().clone()
+    };
+    let follow = scenes(&[]);
+    let fixed = scenes(&["--fixed-crop"]);
+    // The centred crop spans rows 128..352 and columns 208..432 of the 640x480 frame.
+    let inside = |d: &Value| {
+        (128.0..352.0).contains(&f(&d["row"])) && (208.0..432.0).contains(&f(&d["col"]))
+    };
+    let detections = |r: &[Value]| -> Vec<Value> {
+        r.iter()
+            .filter_map(|s| s.get("detection").filter(|d| !d.is_null()).cloned())
+            .collect()
+    };
+    assert!(detections(&fixed).iter().all(inside));
+    assert_ne!(detections(&follow), detections(&fixed));
+}
+
+#[test]
 fn sim_exports_a_dataset_without_a_model() {
     let dir = scratch("export");
     let out = ok(run(&[
@@ -458,6 +490,33 @@ fn bench_json_has_the_fields() {
     let sets = k["sets"].as_array().unwrap();
     assert_eq!(sets[0]["name"], "portable");
     assert_eq!(sets.last().unwrap()["name"], k["selected"]);
+    let runs = v["runs_ms"].as_array().unwrap();
+    assert_eq!(runs.len(), 3);
+    assert!(runs.iter().all(|r| f(r) > 0.0));
+}
+
+#[test]
+fn bench_selected_only_times_one_kernel_set() {
+    let out = ok(run(&[
+        "bench",
+        "--model",
+        s(depth_model()),
+        "--runs",
+        "2",
+        "--warmup",
+        "0",
+        "--selected-only",
+        "--json",
+    ]));
+    let v: Value = serde_json::from_str(stdout(&out).trim()).expect("bench json");
+    let k = &v["kernels"];
+    let sets = k["sets"].as_array().unwrap();
+    assert_eq!(sets.len(), 1, "{v}");
+    assert_eq!(sets[0]["name"], k["selected"]);
+    assert_eq!(v["runs_ms"].as_array().unwrap().len(), 2);
+    if k["selected"] != "portable" {
+        assert!(k["portable_median_ms"].is_null() && k["speedup_vs_portable"].is_null());
+    }
 }
 
 // ------------------------------------------------------------ bad input --
