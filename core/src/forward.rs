@@ -14,7 +14,7 @@ use crate::config::{
     ModelConfig, BLOCKS_PER_STAGE, GRID, HEADS, IMAGE_SIZE, MAX_EMBED_DIM, MLP_RATIO, PATCH_SIZE,
     SHIFT, STAGES, WINDOW, WINDOW_TOKENS,
 };
-use crate::kernels::Kernels;
+use crate::kernels::{FloatBuild, Kernels};
 use crate::maps::{MapElem, MapScales};
 use crate::network::{Block, Expand, Linear, Matrix, Merge, Network, Norm};
 use crate::numerics::Numerics;
@@ -28,12 +28,13 @@ use crate::points::{BlockSite, Observer, Phase, Point, Stage};
 pub(crate) struct Scales<'s>(pub &'s [f32]);
 
 impl Scales<'_> {
-    #[inline]
+    #[inline(always)]
     fn scale(&self, p: Point) -> f32 {
         self.0.get(p.index()).copied().unwrap_or(1.0)
     }
 
     /// Scales of the output planes: quality in i16 units, angle over +-pi/2, width as calibrated.
+    #[inline(always)]
     pub(crate) fn maps(&self) -> MapScales {
         MapScales {
             quality: self.scale(Point::Head(0)) * 127.0 / 32767.0,
@@ -52,6 +53,7 @@ pub(crate) struct Ctx<'c, O> {
 }
 
 /// Splits `arena` into the given regions, which must be disjoint (in any order).
+#[inline(always)]
 pub(crate) fn carve<'b, const K: usize>(
     mut arena: &'b mut [u8],
     regions: [Region; K],
@@ -73,6 +75,7 @@ pub(crate) fn carve<'b, const K: usize>(
 }
 
 /// A region's bytes as elements (regions are aligned and sized for their type).
+#[inline(always)]
 pub(crate) fn typed<T: bytemuck::Pod>(bytes: &mut [u8]) -> &mut [T] {
     bytemuck::cast_slice_mut(bytes)
 }
@@ -85,6 +88,7 @@ struct Tokens<'b, N: Numerics> {
 }
 
 impl<'b, N: Numerics> Tokens<'b, N> {
+    #[inline(always)]
     fn new(acts: &'b mut [u8], scales: &'b mut [u8]) -> Self {
         Self {
             acts: typed(acts),
@@ -92,13 +96,13 @@ impl<'b, N: Numerics> Tokens<'b, N> {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     fn scale(&self, t: usize) -> f32 {
         self.scales.get(t).copied().unwrap_or(1.0)
     }
 
     /// Token `t` of width `dst.len()` as f32.
-    #[inline]
+    #[inline(always)]
     fn load(&self, t: usize, dst: &mut [f32]) {
         let dim = dst.len();
         let scale = self.scale(t);
@@ -108,7 +112,7 @@ impl<'b, N: Numerics> Tokens<'b, N> {
     }
 
     /// Stores `src` as token `t` (of width `src.len()`) at the row's own scale.
-    #[inline]
+    #[inline(always)]
     fn store(&mut self, t: usize, src: &[f32]) {
         let dim = src.len();
         let scale = N::row_scale(src);
@@ -122,6 +126,7 @@ impl<'b, N: Numerics> Tokens<'b, N> {
     }
 
     /// Tokens `start..start + scales.len()` of width `dim` as kernel input, with their scales.
+    #[inline(always)]
     fn to_kernel(&self, start: usize, dim: usize, dst: &mut [N::KernelIn], scales: &mut [f32]) {
         let m = scales.len();
         for (d, a) in dst[..m * dim]
@@ -136,6 +141,7 @@ impl<'b, N: Numerics> Tokens<'b, N> {
     }
 
     /// Copies the first `tokens` tokens of width `dim` from `src`.
+    #[inline(always)]
     fn copy_from(&mut self, src: &Tokens<'_, N>, tokens: usize, dim: usize) {
         self.acts[..tokens * dim].copy_from_slice(&src.acts[..tokens * dim]);
         let n = tokens.min(self.scales.len()).min(src.scales.len());
@@ -177,6 +183,7 @@ fn sum_by(len: usize, f: impl Fn(usize) -> f32) -> f32 {
 }
 
 /// LayerNorm of `x` in place (biased variance, as PyTorch).
+#[inline(always)]
 fn layer_norm(x: &mut [f32], norm: &Norm<'_>, eps: f32) {
     let n = x.len() as f32;
     let mean = sum_by(x.len(), |i| x[i]) / n;
@@ -188,6 +195,7 @@ fn layer_norm(x: &mut [f32], norm: &Norm<'_>, eps: f32) {
 }
 
 /// Converts a row to kernel input at a fixed (calibrated) scale.
+#[inline(always)]
 fn kernel_row<N: Numerics>(src: &[f32], inv_scale: f32, dst: &mut [N::KernelIn]) {
     for (d, s) in dst.iter_mut().zip(src) {
         *d = N::to_kernel(*s, inv_scale);
@@ -195,12 +203,14 @@ fn kernel_row<N: Numerics>(src: &[f32], inv_scale: f32, dst: &mut [N::KernelIn])
 }
 
 /// Converts a row to kernel input at its own scale ([`Numerics::row_scale`]), returned.
+#[inline(always)]
 fn kernel_row_scaled<N: Numerics>(src: &[f32], dst: &mut [N::KernelIn]) -> f32 {
     let scale = N::row_scale(src);
     kernel_row::<N>(src, 1.0 / scale, dst);
     scale
 }
 
+#[inline(always)]
 fn add_bias(rows: &mut [f32], bias: &[f32]) {
     for row in rows.chunks_exact_mut(bias.len()) {
         for (v, b) in row.iter_mut().zip(bias) {
@@ -209,6 +219,7 @@ fn add_bias(rows: &mut [f32], bias: &[f32]) {
     }
 }
 
+#[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     let len = a.len().min(b.len());
     let (a, b) = (&a[..len], &b[..len]);
@@ -217,6 +228,7 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 
 /// Which of the three shift bands (`[0, side-7)`, `[side-7, side-3)`, `[side-3, side)`)
 /// a rolled coordinate falls in: the standard Swin region mask.
+#[inline(always)]
 fn band(p: usize, side: usize) -> u8 {
     if p < side - WINDOW {
         0
@@ -230,9 +242,15 @@ fn band(p: usize, side: usize) -> u8 {
 /// `e^x` for the softmax (`x <= 0`): `2^k * p(r)` with `x = k ln 2 + r`,
 /// `|r| <= ln 2 / 2` and a degree-6 Taylor polynomial; relative error below
 /// 1e-6 (tested against `libm::expf`), and a loop of these vectorises.
+///
+/// Below [`EXP_CUTOFF`] the result is exactly 0: such a weight (under 1e-13
+/// of the row's largest) cannot move a softmax row's f32 sums, and keeping it
+/// would make the probabilities and their products with the values subnormal,
+/// which x86 CPUs compute about a hundred times slower.
 #[inline(always)]
 fn exp(x: f32) -> f32 {
-    let x = x.max(-87.0);
+    let cut = x < EXP_CUTOFF;
+    let x = x.max(EXP_CUTOFF);
     // Round to nearest by adding and subtracting 1.5 * 2^23 (|x log2 e| < 2^22).
     const ROUND: f32 = 12_582_912.0;
     let k = (x * core::f32::consts::LOG2_E + ROUND) - ROUND;
@@ -242,9 +260,17 @@ fn exp(x: f32) -> f32 {
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    // 2^k through the exponent bits; k is in [-126, 0] here.
-    p * f32::from_bits(((k as i32 + 127) as u32) << 23)
+    // 2^k through the exponent bits; k is in [-44, 0] here.
+    let e = p * f32::from_bits(((k as i32 + 127) as u32) << 23);
+    if cut {
+        0.0
+    } else {
+        e
+    }
 }
+
+/// Softmax logits this far below their row's largest get weight 0 ([`exp`]).
+const EXP_CUTOFF: f32 = -30.0;
 
 /// Logit added to a masked pair, as the reference's `attn_mask`.
 const MASKED: f32 = -100.0;
@@ -258,6 +284,7 @@ struct Layout {
 }
 
 /// The tokens of window `(wr, wc)` in the original grid, and their shift regions.
+#[inline(always)]
 fn window_tokens(
     wr: usize,
     wc: usize,
@@ -283,11 +310,18 @@ fn window_tokens(
 }
 
 /// One head's attention over a window: `softmax(q k^T / sqrt(d) + bias + mask) v`
-/// into the head's columns of `window_out`. `qkv` holds the head's q, k and v
-/// (`49 x hd` each); both products run on the f32 matrix kernel.
+/// into the head's columns of `window_out`. `qkv` holds the head's q (`49 x hd`),
+/// k transposed (`hd x 49`) and v (`49 x hd`).
+///
+/// Both products are plain loops with one summation order, on every target
+/// and kernel set: each score and each output element is a sequential sum
+/// over its reduction (`0 + a0 b0 + a1 b1 + ...`, separate multiply and add),
+/// vectorised across outputs (the 49 keys of a query, the `hd` columns of an
+/// output row). So the float results do not depend on the kernels or the
+/// target's vector width.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn window_head<N: Numerics>(
-    kernels: &Kernels,
     blk: &Block<'_, N::Weight>,
     h: usize,
     heads: usize,
@@ -301,28 +335,26 @@ fn window_head<N: Numerics>(
 ) {
     let n = WINDOW_TOKENS;
     let (q, rest) = qkv.split_at_mut(n * hd);
-    let (k, v) = rest.split_at_mut(n * hd);
-    let (q, k, v) = (&mut q[..n * hd], &mut k[..n * hd], &v[..n * hd]);
+    let (kt, v) = rest.split_at_mut(n * hd);
+    let (q, kt, v) = (&mut q[..n * hd], &kt[..n * hd], &v[..n * hd]);
     let q_scale = 1.0 / libm::sqrtf(hd as f32);
     for x in q.iter_mut() {
         *x *= q_scale;
     }
-    let keys = Matrix {
-        rows: n,
-        cols: hd,
-        stride: hd,
-        data: &*k,
-        scales: &[],
-    };
-    (kernels.f32)(q, n, &keys, scores, false);
     for t1 in 0..n {
         let (i1, j1) = (t1 / WINDOW, t1 % WINDOW);
+        let mut acc = [0.0f32; WINDOW_TOKENS];
+        for (d, &qd) in q[t1 * hd..][..hd].iter().enumerate() {
+            for (a, kv) in acc.iter_mut().zip(&kt[d * n..][..n]) {
+                *a += qd * kv;
+            }
+        }
         let logits = &mut scores[t1 * n..][..n];
         let mut max = f32::NEG_INFINITY;
         for (t2, logit) in logits.iter_mut().enumerate() {
             let (i2, j2) = (t2 / WINDOW, t2 % WINDOW);
             let rel = (i1 + WINDOW - 1 - i2) * (2 * WINDOW - 1) + (j1 + WINDOW - 1 - j2);
-            *logit += blk.relative_bias[rel * heads + h];
+            *logit = acc[t2] + blk.relative_bias[rel * heads + h];
             if region[t1] != region[t2] {
                 *logit += MASKED;
             }
@@ -336,30 +368,64 @@ fn window_head<N: Numerics>(
             *l *= inv_sum;
         }
     }
-    // v^T (hd x 49) into q's space, then out = P v into k's space.
-    for t in 0..n {
-        for j in 0..hd {
-            q[j * n + t] = v[t * hd + j];
+    // out = P v into q's space, blocks of rows by columns.
+    let p = &scores[..n * n];
+    let mut t = 0;
+    while t < n {
+        let rows = 4.min(n - t);
+        let mut j = 0;
+        while j < hd {
+            j += match (rows, hd - j) {
+                (4, 16..) => pv_block::<4, 16>(p, v, q, t, j, hd),
+                (4, 8..) => pv_block::<4, 8>(p, v, q, t, j, hd),
+                (4, _) => pv_block::<4, 1>(p, v, q, t, j, hd),
+                (_, 16..) => pv_block::<1, 16>(p, v, q, t, j, hd),
+                (_, 8..) => pv_block::<1, 8>(p, v, q, t, j, hd),
+                _ => pv_block::<1, 1>(p, v, q, t, j, hd),
+            };
         }
-    }
-    let values = Matrix {
-        rows: hd,
-        cols: n,
-        stride: n,
-        data: &*q,
-        scales: &[],
-    };
-    (kernels.f32)(scores, n, &values, k, false);
-    for t in 0..n {
-        kernel_row::<N>(
-            &k[t * hd..][..hd],
-            inv_att,
-            &mut window_out[t * dim + h * hd..][..hd],
-        );
+        for r in t..t + rows {
+            kernel_row::<N>(
+                &q[r * hd..][..hd],
+                inv_att,
+                &mut window_out[r * dim + h * hd..][..hd],
+            );
+        }
+        t += rows;
     }
 }
 
+/// Rows `t..t + R`, columns `j..j + L` of `P v` (`p` is `49 x 49`, `v` is
+/// `49 x hd`) into `out` (`49 x hd`); returns `L`. Each element is the
+/// sequential sum over the 49 keys; the block only shares loads between them.
+#[inline(always)]
+fn pv_block<const R: usize, const L: usize>(
+    p: &[f32],
+    v: &[f32],
+    out: &mut [f32],
+    t: usize,
+    j: usize,
+    hd: usize,
+) -> usize {
+    let n = WINDOW_TOKENS;
+    let mut acc = [[0.0f32; L]; R];
+    for t2 in 0..n {
+        let vr: &[f32; L] = v[t2 * hd + j..][..L].try_into().unwrap_or(&[0.0; L]);
+        for r in 0..R {
+            let pv = p[(t + r) * n + t2];
+            for l in 0..L {
+                acc[r][l] += pv * vr[l];
+            }
+        }
+    }
+    for r in 0..R {
+        out[(t + r) * hd + j..][..L].copy_from_slice(&acc[r]);
+    }
+    L
+}
+
 /// The attention half of a Swin block, one window at a time, in place on `x`.
+#[inline(always)]
 fn attention<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
     blk: &Block<'_, N::Weight>,
@@ -389,7 +455,12 @@ fn attention<N: Numerics, O: Observer>(
                 for part in 0..3 {
                     let lo = part * dim + h * hd;
                     let w = blk.qkv.weight.row_block(lo, lo + hd);
-                    let out = &mut bufs.qkv[part * n * hd..][..n * hd];
+                    // k goes through `tile_out` to be stored transposed.
+                    let out = if part == 1 {
+                        &mut bufs.tile_out[..n * hd]
+                    } else {
+                        &mut bufs.qkv[part * n * hd..][..n * hd]
+                    };
                     N::gemm(
                         ctx.kernels,
                         &bufs.window_in[..n * dim],
@@ -401,8 +472,13 @@ fn attention<N: Numerics, O: Observer>(
                     );
                     add_bias(out, &blk.qkv.bias[lo..lo + hd]);
                 }
+                let kt = &mut bufs.qkv[n * hd..][..n * hd];
+                for t in 0..n {
+                    for (d, &kv) in bufs.tile_out[t * hd..][..hd].iter().enumerate() {
+                        kt[d * n + t] = kv;
+                    }
+                }
                 window_head::<N>(
-                    ctx.kernels,
                     blk,
                     h,
                     heads,
@@ -461,6 +537,7 @@ fn attention<N: Numerics, O: Observer>(
 }
 
 /// The MLP half of a Swin block, a tile of tokens at a time, in place on `x`.
+#[inline(always)]
 fn mlp<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
     blk: &Block<'_, N::Weight>,
@@ -524,6 +601,7 @@ fn mlp<N: Numerics, O: Observer>(
 }
 
 /// One Swin block in place on `x`: shifted (odd blocks) when the grid has more than one window.
+#[inline(always)]
 fn swin_block<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
     blk: &Block<'_, N::Weight>,
@@ -541,6 +619,7 @@ fn swin_block<N: Numerics, O: Observer>(
 
 /// Patch merging of encoder stage `s`: `x` (side, dim) into `dst` (side/2, 2 dim).
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn merge<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
     mg: &Merge<'_, N::Weight>,
@@ -594,6 +673,7 @@ fn merge<N: Numerics, O: Observer>(
 
 /// Patch expand of decoder step `i`, in place: `tokens` of `dim` become `4 tokens` of `dim/2`.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn expand<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
     ex: &Expand<'_, N::Weight>,
@@ -640,6 +720,7 @@ fn expand<N: Numerics, O: Observer>(
 /// Skip-concat linear of decoder step `i`, in place on `x`: `[x, skip] W^T + b`
 /// as two products (each operand at its own scales) into one accumulator.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn concat<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
     lin: &Linear<'_, N::Weight>,
@@ -690,6 +771,7 @@ fn concat<N: Numerics, O: Observer>(
 }
 
 /// A LayerNorm over every token of `x`, in place.
+#[inline(always)]
 fn norm_tokens<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
     norm: &Norm<'_>,
@@ -706,8 +788,45 @@ fn norm_tokens<N: Numerics, O: Observer>(
     }
 }
 
-/// Runs the network from the stored input to the output planes.
+/// Runs the network from the stored input to the output planes, in the build
+/// of the float steps that the kernels name ([`Kernels::float_build`]).
 pub(crate) fn run<N: Numerics, O: Observer>(
+    net: &Network<'_, N::Weight>,
+    cfg: &ModelConfig,
+    plan: &MemoryPlan,
+    arena: &mut [u8],
+    ctx: &mut Ctx<'_, O>,
+) {
+    match ctx.kernels.float_build() {
+        FloatBuild::Baseline => run_body::<N, O>(net, cfg, plan, arena, ctx),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `FloatBuild::X86Avx2` only comes with the x86 kernel sets,
+        // whose unsafe constructors require AVX2.
+        FloatBuild::X86Avx2 => unsafe { run_avx2::<N, O>(net, cfg, plan, arena, ctx) },
+    }
+}
+
+/// [`run_body`] compiled with AVX2 enabled (not FMA: the compiler never fuses
+/// or reorders float operations, so results equal the baseline build's).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn run_avx2<N: Numerics, O: Observer>(
+    net: &Network<'_, N::Weight>,
+    cfg: &ModelConfig,
+    plan: &MemoryPlan,
+    arena: &mut [u8],
+    ctx: &mut Ctx<'_, O>,
+) {
+    run_body::<N, O>(net, cfg, plan, arena, ctx)
+}
+
+/// The forward pass; everything it calls is inlined into it, so that each
+/// build of it compiles the float steps for its own target features.
+#[inline(always)]
+fn run_body<N: Numerics, O: Observer>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
     plan: &MemoryPlan,
@@ -721,7 +840,7 @@ pub(crate) fn run<N: Numerics, O: Observer>(
     ctx.obs.stage_done(Phase::Heads);
 }
 
-/// The patch embedding: stored input to `skip[0]`.
+#[inline(always)]
 fn patch_embed<N: Numerics, O: Observer>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
@@ -792,6 +911,7 @@ fn patch_embed<N: Numerics, O: Observer>(
 }
 
 /// Encoder, bottleneck and decoder, leaving the last decoder block's output in `x`.
+#[inline(always)]
 fn encoder_decoder<N: Numerics, O: Observer>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
@@ -951,6 +1071,7 @@ struct FoldedHeads {
 }
 
 impl FoldedHeads {
+    #[inline(always)]
     fn new(norm: &Norm<'_>, heads: &[f32], c: usize) -> Self {
         let mut f = Self {
             weights: [[0.0; MAX_EMBED_DIM]; 4],
@@ -970,7 +1091,7 @@ impl FoldedHeads {
     }
 
     /// The four head outputs of one pixel's pre-norm features `x`.
-    #[inline]
+    #[inline(always)]
     fn apply(&self, x: &[f32], eps: f32) -> [f32; 4] {
         let c = self.c;
         let n = c as f32;
@@ -986,6 +1107,7 @@ impl FoldedHeads {
 
 /// The decoder's `norm_up`, the final x4 expand, its LayerNorm and the four
 /// heads, fused per token, writing the quality, angle and width planes.
+#[inline(always)]
 fn heads<N: Numerics, O: Observer>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
@@ -1064,14 +1186,16 @@ mod tests {
     fn softmax_exp_is_accurate() {
         let mut worst = 0.0f32;
         let mut x = 0.0f32;
-        while x > -87.0 {
+        while x >= EXP_CUTOFF {
             let (fast, exact) = (exp(x), libm::expf(x));
             worst = worst.max(((fast - exact) / exact).abs());
             x -= 0.001_7;
         }
         assert!(worst < 1e-6, "relative error {worst}");
         assert_eq!(exp(0.0), 1.0);
-        assert!(exp(-200.0) >= 0.0);
+        assert_eq!(exp(EXP_CUTOFF - 0.001), 0.0);
+        assert_eq!(exp(-200.0), 0.0);
+        assert_eq!(exp(f32::NEG_INFINITY), 0.0);
     }
 
     #[test]

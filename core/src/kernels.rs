@@ -50,6 +50,21 @@ pub struct Kernels {
     pub f16: GemmF16,
     /// i8 x i8.
     pub i8: GemmI8,
+    /// Which build of the forward pass's float steps runs with these kernels.
+    float: FloatBuild,
+}
+
+/// A build of the forward pass's float steps (LayerNorm, quantisation,
+/// attention, epilogues): one source compiled for different target features.
+/// The compiler never fuses or reorders float operations, so every build
+/// gives the same bits; only the vector width differs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum FloatBuild {
+    /// Compiled for the target's baseline features.
+    Baseline,
+    /// Compiled with AVX2 enabled (x86-64; only with kernels that require AVX2).
+    #[cfg(target_arch = "x86_64")]
+    X86Avx2,
 }
 
 impl core::fmt::Debug for Kernels {
@@ -71,7 +86,13 @@ impl Kernels {
         f32: gemm_f32_portable,
         f16: gemm_f16_portable,
         i8: gemm_i8_portable,
+        float: FloatBuild::Baseline,
     };
+
+    /// The build of the forward pass's float steps that runs with these kernels.
+    pub(crate) fn float_build(&self) -> FloatBuild {
+        self.float
+    }
 }
 
 /// Rows of `a` that share one pass over a weight row.
@@ -1005,6 +1026,7 @@ impl Kernels {
             f32: x86::f32_entry,
             f16: x86::f16_entry,
             i8: x86::i8_entry,
+            float: FloatBuild::X86Avx2,
         }
     }
 

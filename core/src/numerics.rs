@@ -151,9 +151,17 @@ float_numerics!(F16, Precision::F16, f16, f16);
 #[inline(always)]
 pub fn quantize_i8(value: f32, inv_scale: f32) -> i8 {
     let q = value * inv_scale;
-    // Round half away from zero without libm; `as` saturates and maps NaN to 0.
-    let r = if q >= 0.0 { q + 0.5 } else { q - 0.5 };
-    (r as i32).clamp(-127, 127) as i8
+    // Round half away from zero without libm, clamped in float (NaN gives 0),
+    // so that a loop of these vectorises without the fix-ups of a saturating cast.
+    let r = if q >= 0.0 {
+        (q + 0.5).min(127.0)
+    } else if q < 0.0 {
+        (q - 0.5).max(-127.0)
+    } else {
+        0.0
+    };
+    // SAFETY: `r` is finite and within [-127, 127], so truncation fits an i8.
+    unsafe { r.to_int_unchecked::<i8>() }
 }
 
 impl Numerics for Int8 {
@@ -185,6 +193,7 @@ impl Numerics for Int8 {
     fn act_to_kernel(act: i8) -> i8 {
         act
     }
+    #[inline(always)]
     fn row_scale(row: &[f32]) -> f32 {
         // Eight running maxima, so that the loop vectorises.
         let mut lanes = [0.0f32; 8];
@@ -215,5 +224,43 @@ impl Numerics for Int8 {
         acc: bool,
     ) {
         (k.i8)(a, s, m, w, out, acc)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantize_rounds_half_away_from_zero_and_saturates() {
+        let cases = [
+            (0.0, 0),
+            (0.49, 0),
+            (0.5, 1),
+            (-0.5, -1),
+            (1.49, 1),
+            (-2.5, -3),
+            (126.6, 127),
+            (127.4, 127),
+            (1e30, 127),
+            (-1e30, -127),
+            (f32::INFINITY, 127),
+            (f32::NEG_INFINITY, -127),
+            (f32::NAN, 0),
+        ];
+        for (v, q) in cases {
+            assert_eq!(quantize_i8(v, 1.0), q, "{v}");
+        }
+        // The old saturating-cast formulation, on a sweep.
+        let mut v = -300.0f32;
+        while v < 300.0 {
+            let r = if v >= 0.0 { v + 0.5 } else { v - 0.5 };
+            assert_eq!(
+                quantize_i8(v, 1.0),
+                (r as i32).clamp(-127, 127) as i8,
+                "{v}"
+            );
+            v += 0.0137;
+        }
     }
 }
