@@ -70,6 +70,12 @@ impl DepthImage {
         png16::decode(bytes)
     }
 
+    /// Encodes the frame as a single-channel 16-bit PNG in millimetres, 0 for
+    /// missing depths (what [`from_png16_bytes`](Self::from_png16_bytes) reads).
+    pub fn to_png16_bytes(&self) -> Result<Vec<u8>, FrameError> {
+        png16::encode(self)
+    }
+
     /// Decodes Cornell point-cloud text (`pcdXXXX.txt`) into a 640x480 frame.
     pub fn from_pcd_bytes(bytes: &[u8]) -> Result<Self, FrameError> {
         pcd::decode(bytes)

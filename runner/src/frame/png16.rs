@@ -3,8 +3,8 @@
 
 use std::io::Cursor;
 
-use image::codecs::png::PngDecoder;
-use image::{ColorType, ImageDecoder};
+use image::codecs::png::{CompressionType, FilterType, PngDecoder, PngEncoder};
+use image::{ColorType, ExtendedColorType, ImageDecoder, ImageEncoder};
 
 use super::{check_dimensions, image_error, DepthImage, FrameError};
 
@@ -43,6 +43,35 @@ pub(super) fn decode(bytes: &[u8]) -> Result<DepthImage, FrameError> {
         })
         .collect();
     DepthImage::finish(width, height, metres)
+}
+
+/// Encodes a depth frame as a single-channel 16-bit PNG in millimetres (rounded to the
+/// nearest, clamped to 1..=65535), missing depths as 0: what [`decode`] reads back to
+/// the millimetre.
+pub(super) fn encode(depth: &DepthImage) -> Result<Vec<u8>, FrameError> {
+    let (w, h) = check_dimensions(depth.width as u64, depth.height as u64)?;
+    if depth.metres.len() != w * h {
+        return Err(FrameError::Truncated {
+            detail: format!("{} depths for a {w}x{h} frame", depth.metres.len()),
+        });
+    }
+    let mut bytes = Vec::with_capacity(w * h * 2);
+    for &d in &depth.metres {
+        let mm = if super::is_valid_depth(d) {
+            (f64::from(d) * 1000.0).round().clamp(1.0, 65535.0) as u16
+        } else {
+            0
+        };
+        // `image` takes 16-bit samples in native byte order, as it hands them out.
+        bytes.extend_from_slice(&mm.to_ne_bytes());
+    }
+    let mut out = Vec::new();
+    PngEncoder::new_with_quality(&mut out, CompressionType::Best, FilterType::Adaptive)
+        .write_image(&bytes, w as u32, h as u32, ExtendedColorType::L16)
+        .map_err(|e| FrameError::Malformed {
+            detail: format!("PNG encoder: {e}"),
+        })?;
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -85,6 +114,41 @@ mod tests {
         // A value whose two bytes differ pins the byte order: 0x1234 mm.
         let img = DepthImage::from_png16_bytes(&encode_mm(224, 224, |_, _| 0x1234)).unwrap();
         assert_eq!(img.metres[0], 4.66);
+    }
+
+    #[test]
+    fn encode_round_trips_to_the_millimetre() {
+        let (w, h) = (240usize, 230usize);
+        let mut metres: Vec<f32> = (0..w * h)
+            .map(|i| 0.3 + (i % 977) as f32 * 0.00123)
+            .collect();
+        metres[7] = f32::NAN;
+        metres[8] = -1.0;
+        metres[9] = 1.0e9;
+        let depth = DepthImage {
+            width: w,
+            height: h,
+            metres,
+        };
+        let back = DepthImage::from_png16_bytes(&super::encode(&depth).unwrap()).unwrap();
+        assert_eq!((back.width, back.height), (w, h));
+        for (i, (&a, &b)) in depth.metres.iter().zip(&back.metres).enumerate() {
+            match i {
+                7 | 8 => assert!(b.is_nan(), "{i}: {b}"),
+                9 => assert_eq!(b, 65.535),
+                _ => assert!((a - b).abs() <= 0.0005 + 1e-6, "{i}: {a} vs {b}"),
+            }
+        }
+        // Sizes the decoder refuses are refused here too.
+        let small = DepthImage {
+            width: 10,
+            height: 10,
+            metres: vec![0.5; 100],
+        };
+        assert!(matches!(
+            super::encode(&small),
+            Err(FrameError::TooSmall { .. })
+        ));
     }
 
     #[test]
