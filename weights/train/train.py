@@ -6,7 +6,8 @@
 Resumable: `OUT/last.pt` holds model, optimiser, step and every RNG state, written every
 `--ckpt-every` steps and at the end; running the same command again continues from it
 (the command's arguments are stored and must match). `OUT/model.pt` is the latest
-state_dict alone (what `tfgrasp-quantize convert` takes). `OUT/log.jsonl` gets one line
+state_dict alone (what `tfgrasp-quantize convert` takes), and
+`OUT/model_stepN.pt` the one each held-out evaluation scored. `OUT/log.jsonl` gets one line
 per `--log-every` steps (loss, lr, seconds per step) and one per evaluation (held-out
 Cornell top-1, scored by `tfgrasp-quantize eval` itself on the f32 checkpoint).
 
@@ -218,6 +219,7 @@ def run(args) -> dict:
             save()
         if held and (step % args.eval_every == 0 or step == args.steps):
             net.eval()
+            torch.save(net.state_dict(), args.out / f"model_step{step}.pt")
             result = evaluate(net.state_dict(), held, args.cornell)
             net.train()
             emit({"step": step, "epoch": step * args.batch * (1 - args.sim_fraction * bool(sim))
