@@ -170,11 +170,11 @@ def run(args) -> dict:
         step = ck["step"]
         rng.bit_generator.state = ck["numpy_rng"]
         torch.set_rng_state(ck["torch_rng"])
-    log = open(args.out / "log.jsonl", "a")
-
     def emit(rec):
-        log.write(json.dumps(rec) + "\n")
-        log.flush()
+        # Opened per line, so a checkout that replaces the file (the logs are committed)
+        # never leaves the run writing into an unlinked one.
+        with open(args.out / "log.jsonl", "a") as log:
+            log.write(json.dumps(rec) + "\n")
 
     def save():
         tmp = last.with_suffix(".tmp")
@@ -227,7 +227,6 @@ def run(args) -> dict:
             t0 = time.time()
     if held and not result:
         result = evaluate(net.state_dict(), held, args.cornell)
-    log.close()
     return result
 
 
