@@ -107,6 +107,8 @@ pub struct FirmwareReport {
     pub calibration: (u64, u64),
     /// `memory` fields: arena, stack, image, blob, ram, frame (bytes).
     pub memory: BTreeMap<String, u64>,
+    /// The matrix kernels the firmware ran.
+    pub kernels: String,
 }
 
 impl FirmwareReport {
@@ -138,6 +140,7 @@ pub fn parse_report(text: &str) -> Result<FirmwareReport, String> {
                 let i = number(words.next().unwrap_or(""))?;
                 report.calibration = (t, i);
             }
+            Some("kernels") => report.kernels = words.next().unwrap_or("").to_string(),
             Some("phase") => {
                 let name = words.next().ok_or("phase without a name")?.to_string();
                 report
@@ -240,7 +243,8 @@ mod tests {
 
     #[test]
     fn reports_parse_and_count_instructions() {
-        let text = "calibration 50000 2000000\nphase set_input 10\nphase heads 30\n\
+        let text =
+            "calibration 50000 2000000\nkernels arm-dsp\nphase set_input 10\nphase heads 30\n\
                     grasp 42c80000 3f800000 00000000 3f800000 3f000000 3f400000\n\
                     memory arena=5 stack=6\ndone\n";
         let r = parse_report(text).unwrap();
@@ -249,6 +253,7 @@ mod tests {
         assert_eq!(r.grasps[0].row, 100.0);
         assert_eq!(r.grasps[0].quality, 0.75);
         assert_eq!(r.memory["stack"], 6);
+        assert_eq!(r.kernels, "arm-dsp");
         assert!(parse_report("calibration 1 2\n").is_err());
         assert!(parse_report("error arena too small\n")
             .unwrap_err()

@@ -472,6 +472,7 @@ fn firmware_report(args: &FirmwareReportArgs) -> Result<()> {
         .collect();
     let value = json!({
         "board": args.board,
+        "kernels": report.kernels,
         "grasps": grasps,
         "instructions": report.frame_instructions(),
         "arena_bytes": mem("arena"),

@@ -13,6 +13,7 @@
 //!
 //! ```text
 //! calibration <ticks> <instructions of the calibration loop>
+//! kernels <name>                   (arm-dsp, or portable with `portable-kernels`)
 //! phase <name> <ticks>             (set_input, each forward phase, detect)
 //! grasp <row> <col> <angle> <length> <jaw> <quality>   (frame pixels)
 //! memory arena=<B> stack=<B> image=<B> blob=<B> ram=<B> frame=<B>
@@ -150,6 +151,10 @@ fn run(out: &mut impl Write) -> Result<(), Failure> {
     // SAFETY: `run` is called once, so this is the only reference to ARENA.
     let arena: &'static mut Arena = unsafe { &mut *core::ptr::addr_of_mut!(ARENA) };
     let mut engine = Engine::new(&model, &mut arena.0).map_err(Failure::Engine)?;
+    // The baseline the DSP kernel is measured against.
+    #[cfg(feature = "portable-kernels")]
+    engine.set_kernels(tfgrasp_core::kernels::Kernels::PORTABLE);
+    writeln!(out, "kernels {}", engine.kernels().name)?;
 
     let t = counter::ticks();
     engine.set_input(frame.values).map_err(Failure::Engine)?;
