@@ -615,10 +615,16 @@ mod x86 {
 mod x86_vnni {
     //! AVX-512 VNNI int8 kernel: `vpdpbusd` multiplies 64 unsigned-by-signed
     //! byte pairs per instruction. The signed input `a` is offset by 128 to make
-    //! it unsigned, and `128 * sum(w)` (one more `vpdpbusd` per weight row and
-    //! chunk, shared by the block's rows) is subtracted. Sums stay exact in i32
-    //! (at most 1536 * 255 * 128 < 2^31), so results equal the portable kernel's
-    //! bit for bit. Blocks are 4 input rows x 4 weight rows.
+    //! it unsigned, and `128 * sum(w)` is subtracted, computed once per block of
+    //! weight rows and shared by every block of input rows. Sums stay exact in
+    //! i32 (at most 1536 * 255 * 128 < 2^31), so results equal the portable
+    //! kernel's bit for bit.
+    //!
+    //! Blocks are 4 input rows x 4 weight rows. A full block reduces its 16
+    //! accumulators into one vector laid out as the 4 x 4 output block and
+    //! finishes it in vector registers: the same float operations as the
+    //! portable kernel (`sum as f32 * (a_scale * w_scale)`, then store or add),
+    //! lane by lane.
 
     use core::arch::x86_64::*;
 
@@ -627,22 +633,24 @@ mod x86_vnni {
     const R: usize = 4;
     const C: usize = 4;
 
-    /// The lane sums of 16 vectors: `out[i] = sum(v[i])`.
+    /// The lane sums of 16 vectors, lane `i` of the result holding `sum(v[i])`.
     #[inline(always)]
-    fn reduce16(v: [__m512i; 16]) -> [i32; 16] {
+    fn reduce16(v: [__m512i; 16]) -> __m512i {
         // SAFETY: only called from functions compiled with AVX-512 F enabled.
         unsafe {
-            // 16 -> 8: within each 128-bit lane, pairs (2i, 2i+1) interleave.
+            // 16 -> 8: within each 128-bit lane, [a0+a2, b0+b2, a1+a3, b1+b3].
             let l1: [__m512i; 8] = core::array::from_fn(|i| {
                 let (a, b) = (v[2 * i], v[2 * i + 1]);
                 _mm512_add_epi32(_mm512_unpacklo_epi32(a, b), _mm512_unpackhi_epi32(a, b))
             });
-            // 8 -> 4: each 128-bit lane now holds partial sums of four vectors.
+            // 8 -> 4: 128-bit lane q of l2[i] holds partial sums of vectors
+            // 4i..4i+3 (from lane q of each), in order.
             let l2: [__m512i; 4] = core::array::from_fn(|i| {
                 let (a, b) = (l1[2 * i], l1[2 * i + 1]);
                 _mm512_add_epi32(_mm512_unpacklo_epi64(a, b), _mm512_unpackhi_epi64(a, b))
             });
-            // 4 -> 2 -> 1: add the 128-bit lanes pairwise.
+            // 4 -> 2: 128-bit lanes of l3[i] hold l2[2i] (lanes 0+1, 2+3) and
+            // l2[2i+1] (lanes 0+1, 2+3).
             let l3: [__m512i; 2] = core::array::from_fn(|i| {
                 let (a, b) = (l2[2 * i], l2[2 * i + 1]);
                 _mm512_add_epi32(
@@ -650,48 +658,51 @@ mod x86_vnni {
                     _mm512_shuffle_i32x4(a, b, 0b11_01_11_01),
                 )
             });
+            // 2 -> 1: 128-bit lane q holds the full sums of vectors 4q..4q+3.
             let (a, b) = (l3[0], l3[1]);
-            let l4 = _mm512_add_epi32(
+            _mm512_add_epi32(
                 _mm512_shuffle_i32x4(a, b, 0b10_00_10_00),
                 _mm512_shuffle_i32x4(a, b, 0b11_01_11_01),
-            );
-            let mut lanes = [0i32; 16];
-            _mm512_storeu_si512(lanes.as_mut_ptr().cast(), l4);
-            // Lane j of the result holds the sum of vector PERM[j].
-            let mut out = [0i32; 16];
-            for (j, &src) in REDUCE16_ORDER.iter().enumerate() {
-                out[src] = lanes[j];
-            }
-            out
+            )
         }
     }
 
-    /// Which input vector's sum [`reduce16`]'s tree leaves in each lane.
-    const REDUCE16_ORDER: [usize; 16] = reduce16_order();
-
-    /// Follows the tree of [`reduce16`] symbolically.
-    const fn reduce16_order() -> [usize; 16] {
-        // After level 1 (unpack 32-bit), within a 128-bit lane of l1[i]:
-        // elements are [v2i, v2i+1, v2i, v2i+1] partials. After level 2
-        // (unpack 64-bit of l1[2i], l1[2i+1]): [v4i, v4i+1, v4i+2, v4i+3].
-        // Level 3 combines l2[2i], l2[2i+1] lanes so that 128-bit lane q of
-        // l3[i] holds vectors of l2[2i + q / 2]; level 4 likewise across l3.
-        let mut order = [0usize; 16];
-        let mut lane = 0;
-        while lane < 4 {
-            // Result 128-bit lane `lane` of l4 comes from l3[lane / 2], whose
-            // 128-bit lane (lane % 2) * 2 .. holds l2[2 * (lane / 2) + lane % 2].
-            let l2_index = 2 * (lane / 2) + lane % 2;
-            let mut e = 0;
-            while e < 4 {
-                order[lane * 4 + e] = 4 * l2_index + e;
-                e += 1;
+    /// `128 * sum(w[c][..k])` for each weight row.
+    ///
+    /// # Safety
+    /// AVX-512 F, BW and VNNI must be available; each pointer valid for `k` reads.
+    #[inline(always)]
+    unsafe fn offsets<const CC: usize>(w: [*const i8; CC], k: usize) -> [i32; CC] {
+        // SAFETY (whole body): masked loads read only the first `k` bytes of
+        // each pointer; the features are enabled.
+        unsafe {
+            let offset = _mm512_set1_epi8(-128);
+            let mut corr = [_mm512_setzero_si512(); CC];
+            let mut p = 0;
+            while p < k {
+                let mask = chunk_mask(k - p);
+                for c in 0..CC {
+                    let wv = _mm512_maskz_loadu_epi8(mask, w[c].add(p));
+                    corr[c] = _mm512_dpbusd_epi32(corr[c], offset, wv);
+                }
+                p += 64;
             }
-            lane += 1;
+            corr.map(|v| _mm512_reduce_add_epi32(v))
         }
-        order
     }
 
+    /// The load mask of a 64-byte chunk with `left` bytes still to read.
+    #[inline(always)]
+    fn chunk_mask(left: usize) -> __mmask64 {
+        if left >= 64 {
+            !0
+        } else {
+            (1u64 << left) - 1
+        }
+    }
+
+    /// The offset accumulators `sum((a[r] + 128) * w[c])`, lane-wise.
+    ///
     /// # Safety
     /// AVX-512 F, BW and VNNI must be available; each pointer valid for `k` reads.
     #[inline(always)]
@@ -699,21 +710,18 @@ mod x86_vnni {
         a: [*const i8; RR],
         w: [*const i8; CC],
         k: usize,
-    ) -> [[i32; CC]; RR] {
+    ) -> [[__m512i; CC]; RR] {
         // SAFETY (whole body): masked loads read only the first `k` bytes of each
         // pointer, which the caller guarantees are readable; the features are enabled.
         unsafe {
             let offset = _mm512_set1_epi8(-128);
             let mut acc = [[_mm512_setzero_si512(); CC]; RR];
-            let mut corr = [_mm512_setzero_si512(); CC];
             let mut p = 0;
             while p < k {
-                let left = k - p;
-                let mask: __mmask64 = if left >= 64 { !0 } else { (1u64 << left) - 1 };
+                let mask = chunk_mask(k - p);
                 let mut wv = [_mm512_setzero_si512(); CC];
                 for c in 0..CC {
                     wv[c] = _mm512_maskz_loadu_epi8(mask, w[c].add(p));
-                    corr[c] = _mm512_dpbusd_epi32(corr[c], offset, wv[c]);
                 }
                 for r in 0..RR {
                     let av = _mm512_xor_si512(_mm512_maskz_loadu_epi8(mask, a[r].add(p)), offset);
@@ -723,73 +731,174 @@ mod x86_vnni {
                 }
                 p += 64;
             }
-            let mut out = [[0i32; CC]; RR];
-            if RR == 4 && CC == 4 {
-                // Full block: subtract the offset correction lane-wise, then
-                // reduce the 16 accumulators together (a transpose tree, about
-                // 3 instructions per sum instead of 9).
-                let sums = reduce16(core::array::from_fn(|i| {
-                    _mm512_sub_epi32(acc[i / 4][i % 4], corr[i % 4])
-                }));
-                for r in 0..RR {
-                    for c in 0..CC {
-                        out[r][c] = sums[r * 4 + c];
-                    }
-                }
-                return out;
+            acc
+        }
+    }
+
+    /// A full 4 x 4 block: sums, scaling and the write to `out`, in vectors.
+    ///
+    /// # Safety
+    /// AVX-512 F, BW and VNNI must be available; pointers of `a` and `w` valid
+    /// for `k` reads; `out` valid for 4 reads and writes at `out + r * n` for
+    /// each row `r < 4`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn full_block(
+        a: [*const i8; 4],
+        w: [*const i8; 4],
+        k: usize,
+        corr: __m512i,
+        scales: __m512,
+        out: *mut f32,
+        n: usize,
+        accumulate: bool,
+    ) {
+        // SAFETY (whole body): as documented; the features are enabled.
+        unsafe {
+            let acc = dot::<4, 4>(a, w, k);
+            let sums = reduce16(core::array::from_fn(|i| acc[i / 4][i % 4]));
+            let v = _mm512_mul_ps(_mm512_cvtepi32_ps(_mm512_sub_epi32(sums, corr)), scales);
+            let rows = [
+                _mm512_castps512_ps128(v),
+                _mm512_extractf32x4_ps(v, 1),
+                _mm512_extractf32x4_ps(v, 2),
+                _mm512_extractf32x4_ps(v, 3),
+            ];
+            for (r, row) in rows.into_iter().enumerate() {
+                let dst = out.add(r * n);
+                let value = if accumulate {
+                    _mm_add_ps(_mm_loadu_ps(dst), row)
+                } else {
+                    row
+                };
+                _mm_storeu_ps(dst, value);
             }
-            for c in 0..CC {
-                let bias = _mm512_reduce_add_epi32(corr[c]);
-                for r in 0..RR {
-                    out[r][c] = _mm512_reduce_add_epi32(acc[r][c]) - bias;
+        }
+    }
+
+    /// A block smaller than 4 x 4, finished in scalars.
+    ///
+    /// # Safety
+    /// As [`full_block`], for `RR` rows and `CC` weight rows; `a_scales` and
+    /// `w_scales` hold `RR` and `CC` values.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn edge_block<const RR: usize, const CC: usize>(
+        a: [*const i8; RR],
+        w: [*const i8; CC],
+        k: usize,
+        corr: &[i32],
+        a_scales: &[f32],
+        w_scales: &[f32],
+        out: *mut f32,
+        n: usize,
+        accumulate: bool,
+    ) {
+        // SAFETY (whole body): as documented; the features are enabled.
+        unsafe {
+            let acc = dot::<RR, CC>(a, w, k);
+            for r in 0..RR {
+                for c in 0..CC {
+                    let sum = _mm512_reduce_add_epi32(acc[r][c]) - corr[c];
+                    let v = sum as f32 * (a_scales[r] * w_scales[c]);
+                    write(&mut *out.add(r * n + c), v, accumulate);
                 }
             }
-            out
         }
     }
 
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
     unsafe fn gemm(a: &[i8], s: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut [f32], acc: bool) {
         let (k, n) = (w.cols, w.rows);
-        tiles::<R, C>(m, n, |i, rr, col, cc| {
-            macro_rules! block {
-                ($r:literal, $c:literal) => {{
-                    // SAFETY: `i8_entry` checked that rows i..i+rr of `a` and weight
-                    // rows col..col+cc hold k elements; the features are enabled.
-                    let sums = unsafe {
-                        dot::<$r, $c>(
-                            core::array::from_fn(|r| a.as_ptr().add((i + r) * k)),
-                            core::array::from_fn(|c| w.data.as_ptr().add((col + c) * w.stride)),
-                            k,
-                        )
-                    };
-                    for r in 0..$r {
-                        for c in 0..$c {
-                            let v = sums[r][c] as f32 * (s[i + r] * w.scales[col + c]);
-                            write(&mut out[(i + r) * n + col + c], v, acc);
-                        }
+        let (a_ptr, w_ptr, out_ptr) = (a.as_ptr(), w.data.as_ptr(), out.as_mut_ptr());
+        let mut col = 0;
+        while col < n {
+            let cc = C.min(n - col);
+            let wp: [*const i8; C] =
+                core::array::from_fn(|c| w_ptr.wrapping_add((col + c.min(cc - 1)) * w.stride));
+            // SAFETY: `i8_entry` checked that weight rows col..col+cc hold k
+            // elements (the pointers past cc repeat the last row); the features
+            // are enabled.
+            let corr = unsafe { offsets::<C>(wp, k) };
+            let w_scales: [f32; C] = core::array::from_fn(|c| w.scales[col + c.min(cc - 1)]);
+            // SAFETY: the features are enabled.
+            let (corr_v, w_scales_v) = unsafe {
+                (
+                    _mm512_broadcast_i32x4(_mm_loadu_si128(corr.as_ptr().cast())),
+                    _mm512_broadcast_f32x4(_mm_loadu_ps(w_scales.as_ptr())),
+                )
+            };
+            let mut i = 0;
+            while i < m {
+                let rr = R.min(m - i);
+                let ap: [*const i8; R] =
+                    core::array::from_fn(|r| a_ptr.wrapping_add((i + r.min(rr - 1)) * k));
+                // SAFETY: `i8_entry` checked that rows i..i+rr of `a` hold k
+                // elements, `out` rows i..i+rr hold n elements, and the scales
+                // cover m and n; the features are enabled.
+                unsafe {
+                    let o = out_ptr.add(i * n + col);
+                    let a_s = &s[i..i + rr];
+                    let w_s = &w.scales[col..col + cc];
+                    macro_rules! edge {
+                        ($r:literal, $c:literal) => {
+                            edge_block::<$r, $c>(
+                                core::array::from_fn(|r| ap[r]),
+                                core::array::from_fn(|c| wp[c]),
+                                k,
+                                &corr,
+                                a_s,
+                                w_s,
+                                o,
+                                n,
+                                acc,
+                            )
+                        };
                     }
-                }};
+                    match (rr, cc) {
+                        (4, 4) => {
+                            let a_scales = _mm512_setr_ps(
+                                s[i],
+                                s[i],
+                                s[i],
+                                s[i],
+                                s[i + 1],
+                                s[i + 1],
+                                s[i + 1],
+                                s[i + 1],
+                                s[i + 2],
+                                s[i + 2],
+                                s[i + 2],
+                                s[i + 2],
+                                s[i + 3],
+                                s[i + 3],
+                                s[i + 3],
+                                s[i + 3],
+                            );
+                            let scales = _mm512_mul_ps(a_scales, w_scales_v);
+                            full_block(ap, wp, k, corr_v, scales, o, n, acc)
+                        }
+                        (4, 3) => edge!(4, 3),
+                        (4, 2) => edge!(4, 2),
+                        (4, _) => edge!(4, 1),
+                        (3, 4) => edge!(3, 4),
+                        (3, 3) => edge!(3, 3),
+                        (3, 2) => edge!(3, 2),
+                        (3, _) => edge!(3, 1),
+                        (2, 4) => edge!(2, 4),
+                        (2, 3) => edge!(2, 3),
+                        (2, 2) => edge!(2, 2),
+                        (2, _) => edge!(2, 1),
+                        (_, 4) => edge!(1, 4),
+                        (_, 3) => edge!(1, 3),
+                        (_, 2) => edge!(1, 2),
+                        _ => edge!(1, 1),
+                    }
+                }
+                i += rr;
             }
-            match (rr, cc) {
-                (4, 4) => block!(4, 4),
-                (4, 3) => block!(4, 3),
-                (4, 2) => block!(4, 2),
-                (4, _) => block!(4, 1),
-                (3, 4) => block!(3, 4),
-                (3, 3) => block!(3, 3),
-                (3, 2) => block!(3, 2),
-                (3, _) => block!(3, 1),
-                (2, 4) => block!(2, 4),
-                (2, 3) => block!(2, 3),
-                (2, 2) => block!(2, 2),
-                (2, _) => block!(2, 1),
-                (_, 4) => block!(1, 4),
-                (_, 3) => block!(1, 3),
-                (_, 2) => block!(1, 2),
-                _ => block!(1, 1),
-            }
-        });
+            col += cc;
+        }
     }
 
     pub(super) fn i8_entry(
@@ -1163,7 +1272,7 @@ mod tests {
     }
 
     /// Shapes around the block sizes (4 rows x 2 columns) and lane widths (8, 16).
-    const SHAPES: [(usize, usize, usize); 12] = [
+    const SHAPES: [(usize, usize, usize); 15] = [
         (1, 1, 1),
         (3, 1, 7),
         (4, 2, 8),
@@ -1176,6 +1285,9 @@ mod tests {
         (6, 9, 64),
         (4, 4, 65),
         (3, 5, 130),
+        (49, 48, 48),
+        (13, 7, 129),
+        (8, 20, 384),
     ];
 
     #[test]
