@@ -803,7 +803,28 @@ pub(crate) fn run<N: Numerics, O: Observer>(
         // SAFETY: `FloatBuild::X86Avx2` only comes with the x86 kernel sets,
         // whose unsafe constructors require AVX2.
         FloatBuild::X86Avx2 => unsafe { run_avx2::<N, O>(net, cfg, plan, arena, ctx) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `FloatBuild::X86Avx512` only comes with the AVX-512 VNNI
+        // kernel set, whose unsafe constructor requires AVX-512 F and BW.
+        FloatBuild::X86Avx512 => unsafe { run_avx512::<N, O>(net, cfg, plan, arena, ctx) },
     }
+}
+
+/// [`run_body`] compiled with AVX-512 F and BW enabled (16-lane vectors;
+/// same bits as the baseline build, as for [`run_avx2`]).
+///
+/// # Safety
+/// The CPU must support AVX2, AVX-512 F and AVX-512 BW.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx512f,avx512bw")]
+unsafe fn run_avx512<N: Numerics, O: Observer>(
+    net: &Network<'_, N::Weight>,
+    cfg: &ModelConfig,
+    plan: &MemoryPlan,
+    arena: &mut [u8],
+    ctx: &mut Ctx<'_, O>,
+) {
+    run_body::<N, O>(net, cfg, plan, arena, ctx)
 }
 
 /// [`run_body`] compiled with AVX2 enabled (not FMA: the compiler never fuses

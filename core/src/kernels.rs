@@ -65,6 +65,9 @@ pub(crate) enum FloatBuild {
     /// Compiled with AVX2 enabled (x86-64; only with kernels that require AVX2).
     #[cfg(target_arch = "x86_64")]
     X86Avx2,
+    /// Compiled with AVX-512 F and BW enabled (only with kernels that require them).
+    #[cfg(target_arch = "x86_64")]
+    X86Avx512,
 }
 
 impl core::fmt::Debug for Kernels {
@@ -1149,6 +1152,7 @@ impl Kernels {
             name: "x86-avx512-vnni",
             // SAFETY: the caller guarantees AVX2, FMA and F16C among the rest.
             i8: x86_vnni::i8_entry,
+            float: FloatBuild::X86Avx512,
             ..unsafe { Self::x86_avx2_unchecked() }
         }
     }

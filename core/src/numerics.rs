@@ -200,7 +200,10 @@ impl Numerics for Int8 {
         let mut chunks = row.chunks_exact(8);
         for chunk in &mut chunks {
             for (m, v) in lanes.iter_mut().zip(chunk) {
-                *m = m.max(v.abs());
+                // A plain comparison (a single max instruction): the lanes
+                // start at 0 and `abs` is never -0, so this is `f32::max`.
+                let a = v.abs();
+                *m = if a > *m { a } else { *m };
             }
         }
         let tail = chunks
