@@ -7,9 +7,10 @@
 # The working corpus of a target is fuzz/campaign/corpus/TARGET (git-ignored; kept from one
 # campaign to the next); the tracked seeds in fuzz/corpus/TARGET are read as a second corpus
 # directory, so new inputs never land among the seeds. Crashes go to
-# fuzz/campaign/artifacts/TARGET/ (crash-*, and timeout-* for an input slower than
-# TIMEOUT seconds, default 120: generous, because a shared machine under `nice` can be
-# slow). Each target's libFuzzer log is fuzz/campaign/logs/TARGET.log, and
+# fuzz/campaign/artifacts/TARGET/ (crash-*, oom-*, leak-*, and timeout-* for an input
+# slower than TIMEOUT seconds, default 120: generous, because a shared machine under
+# `nice` can be slow; slow-unit-* files there are libFuzzer's notes, not findings).
+# Each target's libFuzzer log is fuzz/campaign/logs/TARGET.log, and
 # fuzz/campaign/summary.tsv gets one line per target and run (kept across campaigns):
 #
 #   finished  target  seconds  executions  exec_per_s  cov  ft  corpus_units  new_artifacts
@@ -49,13 +50,15 @@ cargo +nightly fuzz build
 run_one() {
   local target=$1 corpus=$out/corpus/$1 artifacts=$out/artifacts/$1/ log=$out/logs/$1.log
   mkdir -p "$corpus" "$artifacts" "$fuzz_dir/corpus/$target"
+  # Findings only: libFuzzer also leaves slow-unit-* reports there.
+  findings() { find "$artifacts" -type f \( -name 'crash-*' -o -name 'timeout-*' -o -name 'oom-*' -o -name 'leak-*' \) | wc -l; }
   local before
-  before=$(find "$artifacts" -type f | wc -l)
+  before=$(findings)
   "$bin_dir/$target" -max_total_time="$seconds" -print_final_stats=1 -timeout="${TIMEOUT:-120}" \
     -rss_limit_mb=2048 -artifact_prefix="$artifacts" "$corpus" "$fuzz_dir/corpus/$target" \
     >"$log" 2>&1 || true
   local crashes execs rate cov ft units
-  crashes=$(($(find "$artifacts" -type f | wc -l) - before))
+  crashes=$(($(findings) - before))
   execs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)
   rate=$(sed -n 's/^stat::average_exec_per_sec: *//p' "$log" | tail -1)
   # The last status line carries the final coverage: "#N  DONE|pulse|NEW  cov: C ft: F corp: U/..."

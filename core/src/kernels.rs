@@ -1201,6 +1201,13 @@ struct X86Features {
 
 #[cfg(target_arch = "x86_64")]
 fn x86_features() -> X86Features {
+    // Miri checks the portable paths: it runs neither CPUID nor the SIMD kernels.
+    if cfg!(miri) {
+        return X86Features {
+            avx2: false,
+            avx512_vnni: false,
+        };
+    }
     use core::arch::x86_64::{__cpuid, __cpuid_count, _xgetbv};
     // SAFETY: CPUID exists on every x86-64 CPU; XGETBV is executed only when
     // CPUID reports OSXSAVE.

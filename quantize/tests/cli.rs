@@ -496,3 +496,76 @@ fn closed_stdout_exits_quietly_in_every_subcommand() {
         );
     }
 }
+
+#[test]
+fn empty_files_and_directories_exit_2_naming_the_path() {
+    let dir = tmp().join("empty-and-dirs");
+    std::fs::create_dir_all(dir.join("a-directory.pt")).unwrap();
+    std::fs::create_dir_all(dir.join("no-samples")).unwrap();
+    let empty = dir.join("empty.pt");
+    std::fs::write(&empty, b"").unwrap();
+    let empty_st = dir.join("empty.safetensors");
+    std::fs::write(&empty_st, b"").unwrap();
+    let a_dir = dir.join("a-directory.pt");
+    let out_path = dir.join("out.tfg");
+    let (out_s, ds) = (out_path.to_str().unwrap(), small_cornell());
+    for input in [&empty, &empty_st, &a_dir] {
+        let name = input.file_name().unwrap().to_str().unwrap();
+        let input = input.to_str().unwrap();
+        let out = run(&["convert", input, "--precision", "f32", "-o", out_s]);
+        assert_error(&out, name);
+        assert_error(&run(&["eval", input, "--dataset", &ds]), name);
+    }
+    assert!(!out_path.exists());
+    // A dataset directory without samples, and a file given as the dataset.
+    let ck = c24_checkpoint();
+    let ck = ck.to_str().unwrap();
+    let no_samples = format!("cornell:{}", dir.join("no-samples").display());
+    assert_error(&run(&["eval", ck, "--dataset", &no_samples]), "no-samples");
+    let file_ds = format!("jacquard:{}", empty.display());
+    assert_error(&run(&["eval", ck, "--dataset", &file_ds]), "empty.pt");
+}
+
+#[test]
+fn bad_numbers_on_the_command_line_exit_2() {
+    let ck = c24_checkpoint();
+    let (ck, f32_blob, ds) = (ck.to_str().unwrap(), blob("f32"), small_cornell());
+    let check = |extra: &[&str]| {
+        run(&[
+            &["check", ck, f32_blob.to_str().unwrap(), "--dataset", &ds],
+            extra,
+        ]
+        .concat())
+    };
+    assert_error(&check(&["--tolerance", "NaN"]), "--tolerance");
+    assert_error(&check(&["--tolerance=-1"]), "--tolerance");
+    assert_error(&check(&["--tolerance-images=-1"]), "--tolerance-images");
+    let out = run(&[
+        "convert",
+        ck,
+        "--precision",
+        "int8",
+        "--calibrate",
+        &ds,
+        "--calibration-images",
+        "0",
+        "-o",
+        tmp().join("zero-cal.tfg").to_str().unwrap(),
+    ]);
+    assert_error(&out, "--calibration-images");
+    let out = run(&[
+        "convert",
+        ck,
+        "--precision",
+        "int8",
+        "--method",
+        "percentile:150",
+        "-o",
+        "x.tfg",
+    ]);
+    assert_error(&out, "percentile");
+    assert_error(
+        &run(&["eval", ck, "--dataset", &ds, "--jobs", "x"]),
+        "--jobs",
+    );
+}

@@ -660,6 +660,10 @@ fn outline(img: &mut RgbImage, crop: Crop, colour: [u8; 3]) {
 // ------------------------------------------------------------------- sim --
 
 fn simulate(args: &SimArgs) -> Result<()> {
+    // Checked here first so that a bad scene file's error names the file.
+    if let Some(path) = &args.scene {
+        sim::scene::Scene::load(path).with_context(|| path.display().to_string())?;
+    }
     let cfg = SimConfig {
         scenes: args.scenes,
         seed: args.seed,

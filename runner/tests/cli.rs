@@ -720,3 +720,142 @@ fn rgb_takes_one_value_per_flag() {
         "2 RGB frame(s) for 1 depth frame(s)",
     );
 }
+
+/// Checks a command-line usage error: exit 2, clap's `error: ...` naming `needle`,
+/// no panic.
+fn usage_error(out: Output, needle: &str) {
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.starts_with("error: ") && !err.contains("panicked"),
+        "{err}"
+    );
+    assert!(err.contains(needle), "{needle:?} not in {err}");
+}
+
+#[test]
+fn empty_files_and_directories_exit_2_naming_the_path() {
+    let dir = scratch("empty-dir-inputs");
+    let empty = dir.join("empty.tiff");
+    std::fs::write(&empty, b"").unwrap();
+    let a_dir = dir.join("a-directory.png");
+    std::fs::create_dir_all(&a_dir).unwrap();
+    let model = s(depth_model());
+    let frame = cornell("pcd0100d.tiff");
+    // Depth frames.
+    fails_with(run(&["detect", "--model", model, s(&empty)]), "empty.tiff");
+    fails_with(
+        run(&["detect", "--model", model, s(&a_dir)]),
+        "a-directory.png",
+    );
+    // RGB frames.
+    fails_with(
+        run(&[
+            "detect",
+            "--model",
+            s(rgbd_model()),
+            "--rgb",
+            s(&a_dir),
+            s(&frame),
+        ]),
+        "a-directory.png",
+    );
+    // Models.
+    let empty_model = dir.join("empty.tfg");
+    std::fs::write(&empty_model, b"").unwrap();
+    fails_with(
+        run(&["detect", "--model", s(&empty_model), s(&frame)]),
+        "model",
+    );
+    fails_with(
+        run(&["detect", "--model", s(&a_dir), s(&frame)]),
+        "a-directory.png",
+    );
+    // Scene files.
+    let empty_scene = dir.join("empty.json");
+    std::fs::write(&empty_scene, b"").unwrap();
+    fails_with(
+        run(&["sim", "--model", model, "--scene", s(&empty_scene)]),
+        "empty.json",
+    );
+    fails_with(
+        run(&["sim", "--model", model, "--scene", s(&a_dir)]),
+        "a-directory.png",
+    );
+    // Outputs: a drawing into a missing directory, an export onto a file.
+    fails_with(
+        run(&[
+            "detect",
+            "--model",
+            model,
+            s(&frame),
+            "--draw",
+            s(&dir.join("no/such/out.png")),
+        ]),
+        "out.png",
+    );
+    fails_with(
+        run(&["sim", "--scenes", "1", "--export-dataset", s(&empty)]),
+        "empty.tiff",
+    );
+}
+
+#[test]
+fn scene_files_with_non_finite_or_oversized_values_exit_2() {
+    let dir = scratch("bad-scenes");
+    let model = s(depth_model());
+    let write = |name: &str, text: &str| {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    };
+    let ball = |radius: &str, x: &str| {
+        format!(
+            r#"{{"table_z": 0.0, "objects": [{{"shape": {{"kind": "sphere", "radius": {radius}}},
+                "position": [{x}, 0.0, 0.0], "yaw": 0.0}}]}}"#
+        )
+    };
+    // JSON has no NaN; 1e999 overflows to infinity in the parser.
+    let inf = write("inf.json", &ball("0.03", "1e999"));
+    fails_with(
+        run(&["sim", "--model", model, "--scene", s(&inf)]),
+        "inf.json",
+    );
+    let huge = write("huge.json", &ball("1000.0", "0.4"));
+    fails_with(
+        run(&["sim", "--model", model, "--scene", s(&huge)]),
+        "huge.json",
+    );
+    let cut = write("cut.json", &ball("0.03", "0.4")[..40]);
+    fails_with(
+        run(&["sim", "--model", model, "--scene", s(&cut)]),
+        "cut.json",
+    );
+}
+
+#[test]
+fn bad_command_line_values_exit_2() {
+    let model = s(depth_model());
+    let frame = cornell("pcd0100d.tiff");
+    let detect = |extra: &[&str]| run(&[&["detect", "--model", model, s(&frame)], extra].concat());
+    usage_error(detect(&["--crop", "a,b"]), "ROW,COL");
+    usage_error(detect(&["--crop", "1"]), "ROW,COL");
+    usage_error(detect(&["--intrinsics", "1,2,3"]), "FX,FY,CX,CY");
+    usage_error(detect(&["--grasps", "0"]), "--grasps");
+    usage_error(detect(&["--grasps", "65"]), "--grasps");
+    // Values that parse but make no sense: typed errors from the pipeline.
+    fails_with(
+        detect(&["--intrinsics", "NaN,615,320,240"]),
+        "focal lengths",
+    );
+    fails_with(
+        detect(&["--intrinsics", "615,615,inf,240"]),
+        "principal point",
+    );
+    usage_error(run(&["bench", "--model", model, "--runs", "0"]), "--runs");
+    fails_with(
+        run(&["sim", "--model", model, "--scenes", "2000000"]),
+        "at most 1000000 scenes",
+    );
+    usage_error(run(&["sim", "--model", model, "--seed", "-1"]), "'-1'");
+}
