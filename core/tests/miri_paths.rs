@@ -132,6 +132,7 @@ fn portable_kernels_match_plain_sums() {
 }
 
 #[test]
+#[cfg_attr(miri, ignore = "a full 224x224 frame takes many minutes under Miri")]
 fn depth_preprocessing_fills_holes_and_checks_the_crop() {
     let (w, h) = (IMAGE_SIZE + 6, IMAGE_SIZE);
     let mut depth: Vec<f32> = (0..w * h).map(|i| 0.6 + (i % w) as f32 * 1e-4).collect();
@@ -154,6 +155,7 @@ fn depth_preprocessing_fills_holes_and_checks_the_crop() {
 }
 
 #[test]
+#[cfg_attr(miri, ignore = "a full 224x224 frame takes many minutes under Miri")]
 fn postprocessing_finds_the_peak() {
     let mut quality = vec![0.0f32; MAP_PIXELS];
     let (pr, pc) = (100usize, 60usize);
