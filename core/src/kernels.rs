@@ -616,196 +616,210 @@ mod x86 {
 
 #[cfg(target_arch = "x86_64")]
 mod x86_vnni {
-    //! AVX-512 VNNI int8 kernel: `vpdpbusd` multiplies 64 unsigned-by-signed
-    //! byte pairs per instruction. The signed input `a` is offset by 128 to make
-    //! it unsigned, and `128 * sum(w)` is subtracted, computed once per block of
-    //! weight rows and shared by every block of input rows. Sums stay exact in
-    //! i32 (at most 1536 * 255 * 128 < 2^31), so results equal the portable
-    //! kernel's bit for bit.
-    //!
-    //! Blocks are 4 input rows x 4 weight rows. A full block reduces its 16
-    //! accumulators into one vector laid out as the 4 x 4 output block and
-    //! finishes it in vector registers: the same float operations as the
-    //! portable kernel (`sum as f32 * (a_scale * w_scale)`, then store or add),
-    //! lane by lane.
+    //! AVX-512 VNNI int8 kernel in outer-product form. For each panel of 16
+    //! weight rows (output columns), the panel is packed once per call into a
+    //! scratch on the stack as groups of 4 reduction steps: group `g` is one
+    //! vector holding `w[c][4g..4g + 4]` for the 16 columns `c`, offset by 128
+    //! to make it unsigned. Each input row then broadcasts its 4 bytes of the
+    //! group and one `vpdpbusd` adds 16 columns' worth of 4 products into the
+    //! row's accumulator: no horizontal sums, one accumulator per row, 8 rows
+    //! per register block. The offset adds `128 * sum(a[r])` to every column
+    //! of row `r`, subtracted in the epilogue (computed once per row and call).
+    //! Sums stay exact in i32 (at most 3072 * 255 * 128 < 2^31), so results
+    //! equal the portable kernel's bit for bit; the epilogue performs the same
+    //! float operations (`sum as f32 * (a_scale * w_scale)`, then store or
+    //! add), 16 lanes at a time.
 
     use core::arch::x86_64::*;
+    use core::mem::MaybeUninit;
 
     use super::*;
+    use crate::config::{MAX_EMBED_DIM, MLP_RATIO, STAGES};
 
-    const R: usize = 4;
-    const C: usize = 4;
+    /// Output columns per panel (i32 lanes of one vector).
+    const PANEL: usize = 16;
+    /// Input rows per register block (one accumulator each).
+    const ROWS: usize = 8;
+    /// Input rows whose offsets are computed together, before the panels.
+    const GROUP: usize = 64;
+    /// The longest reduction the panel scratch holds: the widest hidden layer
+    /// of any supported model (longer ones take the portable kernel).
+    pub(super) const MAX_K: usize = MLP_RATIO * (MAX_EMBED_DIM << (STAGES - 1));
+    /// Groups of 4 reduction steps in the scratch (`MAX_K` is a multiple of 64,
+    /// the packing granule).
+    const MAX_GROUPS: usize = MAX_K / 4;
+    const _: () = assert!(MAX_K.is_multiple_of(64));
 
-    /// The lane sums of 16 vectors, lane `i` of the result holding `sum(v[i])`.
+    /// The mask of the first `n` bytes of a 64-byte chunk.
     #[inline(always)]
-    fn reduce16(v: [__m512i; 16]) -> __m512i {
-        // SAFETY: only called from functions compiled with AVX-512 F enabled.
-        unsafe {
-            // 16 -> 8: within each 128-bit lane, [a0+a2, b0+b2, a1+a3, b1+b3].
-            let l1: [__m512i; 8] = core::array::from_fn(|i| {
-                let (a, b) = (v[2 * i], v[2 * i + 1]);
-                _mm512_add_epi32(_mm512_unpacklo_epi32(a, b), _mm512_unpackhi_epi32(a, b))
-            });
-            // 8 -> 4: 128-bit lane q of l2[i] holds partial sums of vectors
-            // 4i..4i+3 (from lane q of each), in order.
-            let l2: [__m512i; 4] = core::array::from_fn(|i| {
-                let (a, b) = (l1[2 * i], l1[2 * i + 1]);
-                _mm512_add_epi32(_mm512_unpacklo_epi64(a, b), _mm512_unpackhi_epi64(a, b))
-            });
-            // 4 -> 2: 128-bit lanes of l3[i] hold l2[2i] (lanes 0+1, 2+3) and
-            // l2[2i+1] (lanes 0+1, 2+3).
-            let l3: [__m512i; 2] = core::array::from_fn(|i| {
-                let (a, b) = (l2[2 * i], l2[2 * i + 1]);
-                _mm512_add_epi32(
-                    _mm512_shuffle_i32x4(a, b, 0b10_00_10_00),
-                    _mm512_shuffle_i32x4(a, b, 0b11_01_11_01),
-                )
-            });
-            // 2 -> 1: 128-bit lane q holds the full sums of vectors 4q..4q+3.
-            let (a, b) = (l3[0], l3[1]);
-            _mm512_add_epi32(
-                _mm512_shuffle_i32x4(a, b, 0b10_00_10_00),
-                _mm512_shuffle_i32x4(a, b, 0b11_01_11_01),
-            )
-        }
-    }
-
-    /// `128 * sum(w[c][..k])` for each weight row.
-    ///
-    /// # Safety
-    /// AVX-512 F, BW and VNNI must be available; each pointer valid for `k` reads.
-    #[inline(always)]
-    unsafe fn offsets<const CC: usize>(w: [*const i8; CC], k: usize) -> [i32; CC] {
-        // SAFETY (whole body): masked loads read only the first `k` bytes of
-        // each pointer; the features are enabled.
-        unsafe {
-            let offset = _mm512_set1_epi8(-128);
-            let mut corr = [_mm512_setzero_si512(); CC];
-            let mut p = 0;
-            while p < k {
-                let mask = chunk_mask(k - p);
-                for c in 0..CC {
-                    let wv = _mm512_maskz_loadu_epi8(mask, w[c].add(p));
-                    corr[c] = _mm512_dpbusd_epi32(corr[c], offset, wv);
-                }
-                p += 64;
-            }
-            corr.map(|v| _mm512_reduce_add_epi32(v))
-        }
-    }
-
-    /// The load mask of a 64-byte chunk with `left` bytes still to read.
-    #[inline(always)]
-    fn chunk_mask(left: usize) -> __mmask64 {
-        if left >= 64 {
+    fn byte_mask(n: usize) -> __mmask64 {
+        if n >= 64 {
             !0
         } else {
-            (1u64 << left) - 1
+            (1u64 << n) - 1
         }
     }
 
-    /// The offset accumulators `sum((a[r] + 128) * w[c])`, lane-wise.
+    /// Transposes 16 vectors of 16 dwords: lane `c` of result `g` is lane `g`
+    /// of input `c`.
+    #[inline(always)]
+    fn transpose16(r: [__m512i; 16]) -> [__m512i; 16] {
+        // SAFETY: only called from functions compiled with AVX-512 F enabled.
+        unsafe {
+            // Per 128-bit lane: t[2i] = [a0 b0 a1 b1], t[2i+1] = [a2 b2 a3 b3].
+            let t: [__m512i; 16] = core::array::from_fn(|i| {
+                let (a, b) = (r[i & !1], r[i | 1]);
+                if i % 2 == 0 {
+                    _mm512_unpacklo_epi32(a, b)
+                } else {
+                    _mm512_unpackhi_epi32(a, b)
+                }
+            });
+            // v[4j + e]: lane L holds dword 4L + e of rows 4j..4j + 4.
+            let v: [__m512i; 16] = core::array::from_fn(|i| {
+                let (j, e) = (i / 4, i % 4);
+                let (a, b) = (t[4 * j + (e >> 1)], t[4 * j + 2 + (e >> 1)]);
+                if e % 2 == 0 {
+                    _mm512_unpacklo_epi64(a, b)
+                } else {
+                    _mm512_unpackhi_epi64(a, b)
+                }
+            });
+            // 4 x 4 transposes of 128-bit lanes, one per e.
+            let mut out = [_mm512_setzero_si512(); 16];
+            for e in 0..4 {
+                let (v0, v1, v2, v3) = (v[e], v[4 + e], v[8 + e], v[12 + e]);
+                let x0 = _mm512_shuffle_i32x4(v0, v1, 0b10_00_10_00);
+                let x1 = _mm512_shuffle_i32x4(v0, v1, 0b11_01_11_01);
+                let y0 = _mm512_shuffle_i32x4(v2, v3, 0b10_00_10_00);
+                let y1 = _mm512_shuffle_i32x4(v2, v3, 0b11_01_11_01);
+                out[e] = _mm512_shuffle_i32x4(x0, y0, 0b10_00_10_00);
+                out[8 + e] = _mm512_shuffle_i32x4(x0, y0, 0b11_01_11_01);
+                out[4 + e] = _mm512_shuffle_i32x4(x1, y1, 0b10_00_10_00);
+                out[12 + e] = _mm512_shuffle_i32x4(x1, y1, 0b11_01_11_01);
+            }
+            out
+        }
+    }
+
+    /// Packs 16 weight rows into `panel`: group `g` holds bytes `4g..4g + 4`
+    /// of each row, plus 128 (bytes past `k` hold 128 and meet zero inputs).
     ///
     /// # Safety
-    /// AVX-512 F, BW and VNNI must be available; each pointer valid for `k` reads.
+    /// AVX-512 F, BW and VNNI must be available; each pointer of `w` valid for
+    /// `k` reads; `panel` valid for `k.div_ceil(64) * 16` writes, `k <= MAX_K`.
     #[inline(always)]
-    unsafe fn dot<const RR: usize, const CC: usize>(
-        a: [*const i8; RR],
-        w: [*const i8; CC],
-        k: usize,
-    ) -> [[__m512i; CC]; RR] {
-        // SAFETY (whole body): masked loads read only the first `k` bytes of each
-        // pointer, which the caller guarantees are readable; the features are enabled.
+    unsafe fn pack(w: &[*const i8; PANEL], k: usize, panel: *mut __m512i) {
+        // SAFETY (whole body): masked loads read only the first `k` bytes of
+        // each pointer; writes stay within the documented range.
         unsafe {
             let offset = _mm512_set1_epi8(-128);
-            let mut acc = [[_mm512_setzero_si512(); CC]; RR];
             let mut p = 0;
             while p < k {
-                let mask = chunk_mask(k - p);
-                let mut wv = [_mm512_setzero_si512(); CC];
-                for c in 0..CC {
-                    wv[c] = _mm512_maskz_loadu_epi8(mask, w[c].add(p));
-                }
-                for r in 0..RR {
-                    let av = _mm512_xor_si512(_mm512_maskz_loadu_epi8(mask, a[r].add(p)), offset);
-                    for c in 0..CC {
-                        acc[r][c] = _mm512_dpbusd_epi32(acc[r][c], av, wv[c]);
-                    }
+                let mask = byte_mask(k - p);
+                let rows: [__m512i; 16] = core::array::from_fn(|c| {
+                    _mm512_xor_si512(_mm512_maskz_loadu_epi8(mask, w[c].add(p)), offset)
+                });
+                for (g, v) in transpose16(rows).into_iter().enumerate() {
+                    _mm512_store_si512(panel.add(p / 4 + g), v);
                 }
                 p += 64;
             }
-            acc
         }
     }
 
-    /// A full 4 x 4 block: sums, scaling and the write to `out`, in vectors.
+    /// `128 * sum(a[..k])`, the offset the unsigned panel adds to each column.
     ///
     /// # Safety
-    /// AVX-512 F, BW and VNNI must be available; pointers of `a` and `w` valid
-    /// for `k` reads; `out` valid for 4 reads and writes at `out + r * n` for
-    /// each row `r < 4`.
+    /// AVX-512 F, BW and VNNI must be available; `a` valid for `k` reads.
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn full_block(
-        a: [*const i8; 4],
-        w: [*const i8; 4],
-        k: usize,
-        corr: __m512i,
-        scales: __m512,
-        out: *mut f32,
-        n: usize,
-        accumulate: bool,
-    ) {
-        // SAFETY (whole body): as documented; the features are enabled.
+    unsafe fn row_offset(a: *const i8, k: usize) -> i32 {
+        // SAFETY (whole body): masked loads read only the first `k` bytes.
         unsafe {
-            let acc = dot::<4, 4>(a, w, k);
-            let sums = reduce16(core::array::from_fn(|i| acc[i / 4][i % 4]));
-            let v = _mm512_mul_ps(_mm512_cvtepi32_ps(_mm512_sub_epi32(sums, corr)), scales);
-            let rows = [
-                _mm512_castps512_ps128(v),
-                _mm512_extractf32x4_ps(v, 1),
-                _mm512_extractf32x4_ps(v, 2),
-                _mm512_extractf32x4_ps(v, 3),
-            ];
-            for (r, row) in rows.into_iter().enumerate() {
-                let dst = out.add(r * n);
-                let value = if accumulate {
-                    _mm_add_ps(_mm_loadu_ps(dst), row)
-                } else {
-                    row
-                };
-                _mm_storeu_ps(dst, value);
+            let ones = _mm512_set1_epi8(1);
+            let mut acc = _mm512_setzero_si512();
+            let mut p = 0;
+            while p < k {
+                let av = _mm512_maskz_loadu_epi8(byte_mask(k - p), a.add(p));
+                acc = _mm512_dpbusd_epi32(acc, ones, av);
+                p += 64;
             }
+            _mm512_reduce_add_epi32(acc) << 7
         }
     }
 
-    /// A block smaller than 4 x 4, finished in scalars.
+    /// Input bytes `4g..4g + 4` of a row as one little-endian dword, the
+    /// bytes past `k` zero.
     ///
     /// # Safety
-    /// As [`full_block`], for `RR` rows and `CC` weight rows; `a_scales` and
-    /// `w_scales` hold `RR` and `CC` values.
+    /// `a` valid for `k` reads, `4g < k`.
     #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn edge_block<const RR: usize, const CC: usize>(
+    unsafe fn group(a: *const i8, g: usize, k: usize) -> i32 {
+        let mut bytes = [0u8; 4];
+        for (j, b) in bytes.iter_mut().enumerate().take(k - 4 * g) {
+            // SAFETY: `4g + j < k`.
+            *b = unsafe { *a.add(4 * g + j) } as u8;
+        }
+        i32::from_le_bytes(bytes)
+    }
+
+    /// Where one register block's results go.
+    struct Epilogue {
+        /// `128 * sum(a[r])` of each row of the block.
+        corr: [i32; ROWS],
+        /// Each row's input scale.
+        a_scales: [f32; ROWS],
+        /// The panel's weight scales (zero past the last column).
+        w_scales: __m512,
+        /// The panel's valid columns.
+        cols: __mmask16,
+        accumulate: bool,
+    }
+
+    /// `RR` input rows times one packed panel, finished into `out` (row `r` at
+    /// `out + r * n`).
+    ///
+    /// # Safety
+    /// AVX-512 F, BW and VNNI must be available; each pointer of `a` valid for
+    /// `k` reads; `panel` holds the packed groups of `k`; `out + r * n` valid
+    /// for reads and writes of the columns in `e.cols`, for each `r < RR`.
+    #[inline(always)]
+    unsafe fn rows<const RR: usize>(
         a: [*const i8; RR],
-        w: [*const i8; CC],
         k: usize,
-        corr: &[i32],
-        a_scales: &[f32],
-        w_scales: &[f32],
+        panel: *const __m512i,
+        e: &Epilogue,
         out: *mut f32,
         n: usize,
-        accumulate: bool,
     ) {
-        // SAFETY (whole body): as documented; the features are enabled.
+        // SAFETY (whole body): as documented; unaligned 4-byte reads stay
+        // within the first `k` bytes of each row.
         unsafe {
-            let acc = dot::<RR, CC>(a, w, k);
-            for r in 0..RR {
-                for c in 0..CC {
-                    let sum = _mm512_reduce_add_epi32(acc[r][c]) - corr[c];
-                    let v = sum as f32 * (a_scales[r] * w_scales[c]);
-                    write(&mut *out.add(r * n + c), v, accumulate);
+            let mut acc = [_mm512_setzero_si512(); RR];
+            let full = k / 4;
+            for g in 0..full {
+                let pv = _mm512_load_si512(panel.add(g));
+                for r in 0..RR {
+                    let av = _mm512_set1_epi32(a[r].add(4 * g).cast::<i32>().read_unaligned());
+                    acc[r] = _mm512_dpbusd_epi32(acc[r], pv, av);
                 }
+            }
+            if full * 4 < k {
+                let pv = _mm512_load_si512(panel.add(full));
+                for r in 0..RR {
+                    let av = _mm512_set1_epi32(group(a[r], full, k));
+                    acc[r] = _mm512_dpbusd_epi32(acc[r], pv, av);
+                }
+            }
+            for r in 0..RR {
+                let sum = _mm512_sub_epi32(acc[r], _mm512_set1_epi32(e.corr[r]));
+                let scale = _mm512_mul_ps(_mm512_set1_ps(e.a_scales[r]), e.w_scales);
+                let mut v = _mm512_mul_ps(_mm512_cvtepi32_ps(sum), scale);
+                let dst = out.add(r * n);
+                if e.accumulate {
+                    v = _mm512_add_ps(_mm512_maskz_loadu_ps(e.cols, dst), v);
+                }
+                _mm512_mask_storeu_ps(dst, e.cols, v);
             }
         }
     }
@@ -814,93 +828,68 @@ mod x86_vnni {
     unsafe fn gemm(a: &[i8], s: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut [f32], acc: bool) {
         let (k, n) = (w.cols, w.rows);
         let (a_ptr, w_ptr, out_ptr) = (a.as_ptr(), w.data.as_ptr(), out.as_mut_ptr());
-        let mut col = 0;
-        while col < n {
-            let cc = C.min(n - col);
-            let wp: [*const i8; C] =
-                core::array::from_fn(|c| w_ptr.wrapping_add((col + c.min(cc - 1)) * w.stride));
-            // SAFETY: `i8_entry` checked that weight rows col..col+cc hold k
-            // elements (the pointers past cc repeat the last row); the features
-            // are enabled.
-            let corr = unsafe { offsets::<C>(wp, k) };
-            let w_scales: [f32; C] = core::array::from_fn(|c| w.scales[col + c.min(cc - 1)]);
-            // SAFETY: the features are enabled.
-            let (corr_v, w_scales_v) = unsafe {
-                (
-                    _mm512_broadcast_i32x4(_mm_loadu_si128(corr.as_ptr().cast())),
-                    _mm512_broadcast_f32x4(_mm_loadu_ps(w_scales.as_ptr())),
-                )
-            };
-            let mut i = 0;
-            while i < m {
-                let rr = R.min(m - i);
-                let ap: [*const i8; R] =
-                    core::array::from_fn(|r| a_ptr.wrapping_add((i + r.min(rr - 1)) * k));
-                // SAFETY: `i8_entry` checked that rows i..i+rr of `a` hold k
-                // elements, `out` rows i..i+rr hold n elements, and the scales
-                // cover m and n; the features are enabled.
-                unsafe {
-                    let o = out_ptr.add(i * n + col);
-                    let a_s = &s[i..i + rr];
-                    let w_s = &w.scales[col..col + cc];
-                    macro_rules! edge {
-                        ($r:literal, $c:literal) => {
-                            edge_block::<$r, $c>(
-                                core::array::from_fn(|r| ap[r]),
-                                core::array::from_fn(|c| wp[c]),
-                                k,
-                                &corr,
-                                a_s,
-                                w_s,
-                                o,
-                                n,
-                                acc,
-                            )
-                        };
-                    }
-                    match (rr, cc) {
-                        (4, 4) => {
-                            let a_scales = _mm512_setr_ps(
-                                s[i],
-                                s[i],
-                                s[i],
-                                s[i],
-                                s[i + 1],
-                                s[i + 1],
-                                s[i + 1],
-                                s[i + 1],
-                                s[i + 2],
-                                s[i + 2],
-                                s[i + 2],
-                                s[i + 2],
-                                s[i + 3],
-                                s[i + 3],
-                                s[i + 3],
-                                s[i + 3],
-                            );
-                            let scales = _mm512_mul_ps(a_scales, w_scales_v);
-                            full_block(ap, wp, k, corr_v, scales, o, n, acc)
-                        }
-                        (4, 3) => edge!(4, 3),
-                        (4, 2) => edge!(4, 2),
-                        (4, _) => edge!(4, 1),
-                        (3, 4) => edge!(3, 4),
-                        (3, 3) => edge!(3, 3),
-                        (3, 2) => edge!(3, 2),
-                        (3, _) => edge!(3, 1),
-                        (2, 4) => edge!(2, 4),
-                        (2, 3) => edge!(2, 3),
-                        (2, 2) => edge!(2, 2),
-                        (2, _) => edge!(2, 1),
-                        (_, 4) => edge!(1, 4),
-                        (_, 3) => edge!(1, 3),
-                        (_, 2) => edge!(1, 2),
-                        _ => edge!(1, 1),
-                    }
-                }
-                i += rr;
+        let mut scratch = [MaybeUninit::<__m512i>::uninit(); MAX_GROUPS];
+        let panel = scratch.as_mut_ptr().cast::<__m512i>();
+        let mut i0 = 0;
+        while i0 < m {
+            let mm = GROUP.min(m - i0);
+            let mut corr = [0i32; GROUP];
+            for (r, c) in corr[..mm].iter_mut().enumerate() {
+                // SAFETY: `i8_entry` checked that the m rows of `a` hold k elements.
+                *c = unsafe { row_offset(a_ptr.add((i0 + r) * k), k) };
             }
-            col += cc;
+            let mut col = 0;
+            while col < n {
+                let cc = PANEL.min(n - col);
+                let wp: [*const i8; PANEL] =
+                    core::array::from_fn(|c| w_ptr.wrapping_add((col + c.min(cc - 1)) * w.stride));
+                let cols = (((1u32 << cc) - 1) & 0xffff) as __mmask16;
+                // SAFETY: `i8_entry` checked that weight rows col..col + cc hold
+                // k elements (the pointers past cc repeat the last row), that
+                // k <= MAX_K (the scratch holds every group) and that the scales
+                // cover n; the features are enabled.
+                let w_scales = unsafe {
+                    pack(&wp, k, panel);
+                    _mm512_maskz_loadu_ps(cols, w.scales.as_ptr().add(col))
+                };
+                let mut i = i0;
+                while i < i0 + mm {
+                    let rr = ROWS.min(i0 + mm - i);
+                    let e = Epilogue {
+                        corr: core::array::from_fn(|r| corr[(i - i0 + r).min(GROUP - 1)]),
+                        a_scales: core::array::from_fn(|r| s[i + r.min(rr - 1)]),
+                        w_scales,
+                        cols,
+                        accumulate: acc,
+                    };
+                    let ap: [*const i8; ROWS] =
+                        core::array::from_fn(|r| a_ptr.wrapping_add((i + r.min(rr - 1)) * k));
+                    // SAFETY: rows i..i + rr of `a` hold k elements and `out`
+                    // rows i..i + rr hold n elements (`i8_entry`); the panel
+                    // was packed for k; the features are enabled.
+                    unsafe {
+                        let o = out_ptr.add(i * n + col);
+                        macro_rules! block {
+                            ($r:literal) => {
+                                rows::<$r>(core::array::from_fn(|r| ap[r]), k, panel, &e, o, n)
+                            };
+                        }
+                        match rr {
+                            8 => block!(8),
+                            7 => block!(7),
+                            6 => block!(6),
+                            5 => block!(5),
+                            4 => block!(4),
+                            3 => block!(3),
+                            2 => block!(2),
+                            _ => block!(1),
+                        }
+                    }
+                    i += rr;
+                }
+                col += cc;
+            }
+            i0 += mm;
         }
     }
 
@@ -913,7 +902,8 @@ mod x86_vnni {
         acc: bool,
     ) {
         let (k, n) = (w.cols, w.rows);
-        let covered = a.len() >= m * k
+        let covered = k <= MAX_K
+            && a.len() >= m * k
             && out.len() >= m * n
             && s.len() >= m
             && w.scales.len() >= n
@@ -1301,22 +1291,61 @@ mod tests {
         (8, 20, 384),
     ];
 
+    /// Int8 shapes beyond [`SHAPES`]: the VNNI panel (16 columns), register
+    /// block (8 rows) and row group (64), the network's reductions, the
+    /// longest reduction the VNNI scratch holds and one past it.
+    const INT8_SHAPES: [(usize, usize, usize); 9] = [
+        (8, 16, 48),
+        (49, 16, 96),
+        (8, 768, 48),
+        (70, 17, 20),
+        (65, 33, 66),
+        (9, 31, 1536),
+        (3, 18, 3072),
+        (2, 3, 3073),
+        (0, 5, 8),
+    ];
+
     #[test]
     fn int8_kernels_agree_bit_for_bit() {
-        for (m, n, k) in SHAPES {
-            let a: std::vec::Vec<i8> = values(m * k, 1).map(|v| (v * 127.0) as i8).collect();
-            let w: std::vec::Vec<i8> = values(n * k, 2).map(|v| (v * 127.0) as i8).collect();
+        for (m, n, k) in SHAPES.into_iter().chain(INT8_SHAPES) {
+            let mut a: std::vec::Vec<i8> = values(m * k, 1).map(|v| (v * 127.0) as i8).collect();
+            // A weight matrix with 5 spare columns, so that rows are strided.
+            let stride = k + 5;
+            let mut w: std::vec::Vec<i8> =
+                values(n * stride, 2).map(|v| (v * 127.0) as i8).collect();
+            // The extremes of both operands (the VNNI kernel offsets one of them).
+            for v in a.iter_mut().step_by(7) {
+                *v = -128;
+            }
+            for v in a.iter_mut().skip(3).step_by(11) {
+                *v = 127;
+            }
+            for v in w.iter_mut().step_by(5) {
+                *v = -128;
+            }
+            for v in w.iter_mut().skip(2).step_by(13) {
+                *v = 127;
+            }
             let ws: std::vec::Vec<f32> = values(n, 3).map(|v| v.abs() + 0.01).collect();
             let s: std::vec::Vec<f32> = values(m, 4).map(|v| v.abs() + 0.01).collect();
-            let mat = Matrix {
+            let full = Matrix {
                 rows: n,
-                cols: k,
-                stride: k,
+                cols: stride,
+                stride,
                 data: &w,
                 scales: &ws,
             };
+            let mat = full.column_block(5, stride);
             let mut reference = std::vec![0.0f32; m * n];
-            gemm_i8_body(&a, &s, m, &mat, &mut reference, false);
+            for i in 0..m {
+                for j in 0..n {
+                    let dot: i32 = (0..k)
+                        .map(|p| i32::from(a[i * k + p]) * i32::from(w[j * stride + 5 + p]))
+                        .sum();
+                    reference[i * n + j] = dot as f32 * (s[i] * ws[j]);
+                }
+            }
             for kernels in kernel_sets() {
                 let mut out = std::vec![1.0f32; m * n];
                 (kernels.i8)(&a, &s, m, &mat, &mut out, false);
