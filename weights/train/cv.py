@@ -31,6 +31,14 @@ RECIPES = {
     # Cornell and 1905 simulated scenes (seeds 1,000,000-1,001,999), half of each batch.
     "c24-mix": ["--embed", "24", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
+    # The fixes of README "Why the network did not learn": input x10 (folded into the patch
+    # embedding on export) and the pixel-shuffle PatchExpand (scored by pyeval: the engine
+    # runs only the reference layout).
+    "c24s-cornell": ["--embed", "24", "--steps", "1500", "--bf16", "--input-scale", "10",
+                     "--shuffle", "--eval-every", "250"],
+    # Input x10 alone, in the reference layout (runs in the engine).
+    "c24x10-cornell": ["--embed", "24", "--steps", "1500", "--bf16", "--input-scale", "10",
+                       "--eval-every", "250"],
     "c48-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
 }

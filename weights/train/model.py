@@ -24,6 +24,8 @@ WINDOW = 7
 DEPTHS = (2, 2, 2, 2)
 HEADS = (1, 2, 4, 8)
 MLP_RATIO = 4
+# Buffer present only in the state_dict of the pixel-shuffle variant (`TFGrasp(shuffle=True)`).
+SHUFFLE_KEY = "expand_pixel_shuffle"
 
 
 def window_partition(x: torch.Tensor, ws: int) -> torch.Tensor:
@@ -152,18 +154,29 @@ class PatchExpand(nn.Module):
 
     `scale` 2: Linear C->2C, tokens x 2C read as (4 tokens) x C/2, LayerNorm(C/2).
     `scale` 4 (`up`): Linear C->16C, tokens x 16C read as (16 tokens) x C, LayerNorm(C).
+    So token t's outputs are the flat tokens 4t..4t+3 (16t..16t+15): not its own 2x2 (4x4)
+    neighbourhood. `shuffle` places them there instead (a pixel shuffle); that variant is
+    not the reference's and needs an engine that knows the layout.
     """
 
-    def __init__(self, dim: int, scale: int):
+    def __init__(self, dim: int, scale: int, shuffle: bool = False):
         super().__init__()
         out = 2 * dim if scale == 2 else 16 * dim
+        self.scale = scale
+        self.shuffle = shuffle
         self.out_dim = dim // 2 if scale == 2 else dim
         self.expand = nn.Linear(dim, out, bias=False)
         self.norm = nn.LayerNorm(self.out_dim)
 
     def forward(self, x):
-        b = x.shape[0]
-        return self.norm(self.expand(x).reshape(b, -1, self.out_dim))
+        b, l, _ = x.shape
+        y = self.expand(x)
+        if self.shuffle:
+            # Pixel shuffle (Swin-Unet's rearrange 'b h w (p1 p2 c) -> b (h p1) (w p2) c').
+            h = int(round(l**0.5))
+            s = self.scale
+            y = y.view(b, h, h, s, s, self.out_dim).permute(0, 1, 3, 2, 4, 5)
+        return self.norm(y.reshape(b, -1, self.out_dim))
 
 
 class PatchEmbed(nn.Module):
@@ -188,19 +201,23 @@ class BasicLayer(nn.Module):
 class BasicLayerUp(nn.Module):
     """A decoder stage: blocks, then PatchExpand except for the last stage."""
 
-    def __init__(self, dim: int, res: int, depth: int, heads: int, upsample: bool):
+    def __init__(self, dim: int, res: int, depth: int, heads: int, upsample: bool,
+                 shuffle: bool = False):
         super().__init__()
         self.blocks = nn.ModuleList(SwinBlock(dim, res, heads, i % 2 == 1) for i in range(depth))
-        self.upsample = PatchExpand(dim, 2) if upsample else None
+        self.upsample = PatchExpand(dim, 2, shuffle) if upsample else None
 
 
 class TFGrasp(nn.Module):
     """The network; `forward` returns (pos, cos, sin, width), each (B, 1, 224, 224)."""
 
-    def __init__(self, in_chans: int = 1, embed_dim: int = 48):
+    def __init__(self, in_chans: int = 1, embed_dim: int = 48, shuffle: bool = False):
         super().__init__()
         self.in_chans = in_chans
         self.embed_dim = embed_dim
+        if shuffle:
+            # Marks the layout in the state_dict; the reference layout has no such key.
+            self.register_buffer(SHUFFLE_KEY, torch.ones(1))
         n = len(DEPTHS)
         res0 = IMG // PATCH
         self.patch_embed = PatchEmbed(in_chans, embed_dim)
@@ -214,18 +231,18 @@ class TFGrasp(nn.Module):
         for i in range(n):
             dim = embed_dim * 2 ** (n - 1 - i)
             if i == 0:
-                ups.append(PatchExpand(dim, 2))
+                ups.append(PatchExpand(dim, 2, shuffle))
                 cats.append(nn.Identity())
             else:
                 ups.append(
                     BasicLayerUp(dim, res0 // 2 ** (n - 1 - i), DEPTHS[n - 1 - i],
-                                 HEADS[n - 1 - i], i < n - 1)
+                                 HEADS[n - 1 - i], i < n - 1, shuffle)
                 )
                 cats.append(nn.Linear(2 * dim, dim))
         self.layers_up = nn.ModuleList(ups)
         self.concat_back_dim = nn.ModuleList(cats)
         self.norm_up = nn.LayerNorm(embed_dim)
-        self.up = PatchExpand(embed_dim, 4)
+        self.up = PatchExpand(embed_dim, 4, shuffle)
         self.pos_output = nn.Conv2d(embed_dim, 1, 1, bias=False)
         self.cos_output = nn.Conv2d(embed_dim, 1, 1, bias=False)
         self.sin_output = nn.Conv2d(embed_dim, 1, 1, bias=False)
@@ -280,6 +297,24 @@ def _init(m: nn.Module) -> None:
         nn.init.zeros_(m.bias)
 
 
+def fold_input_scale(state_dict: dict, scale: float) -> dict:
+    """The state_dict of a network trained on `scale * input`, as one taking `input`.
+
+    The patch embedding is linear in its input, so `conv(scale * x) = (scale * W) x + b`
+    exactly; training on scaled input is only a reparametrisation that lets the small
+    depth relief (centimetres, after `clip(d - mean, -1, 1)` in metres) reach the
+    network at a usable size.
+    """
+    out = dict(state_dict)
+    out["patch_embed.proj.weight"] = state_dict["patch_embed.proj.weight"] * scale
+    return out
+
+
+def is_shuffle(state_dict: dict) -> bool:
+    """Whether a state_dict is of the pixel-shuffle PatchExpand variant."""
+    return SHUFFLE_KEY in state_dict
+
+
 def config_of(state_dict: dict) -> tuple[int, int]:
     """(in_chans, embed_dim) of a TF-Grasp state_dict, from the patch embedding's shape."""
     w = state_dict["patch_embed.proj.weight"]
@@ -297,6 +332,6 @@ def load(path: str) -> TFGrasp:
         if "model" in sd and isinstance(sd["model"], dict):
             sd = sd["model"]
     in_chans, embed = config_of(sd)
-    net = TFGrasp(in_chans, embed)
+    net = TFGrasp(in_chans, embed, shuffle=is_shuffle(sd))
     net.load_state_dict(sd, strict=True)
     return net

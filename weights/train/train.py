@@ -38,6 +38,7 @@ import torch
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import data  # noqa: E402
 import model  # noqa: E402
+import pyeval  # noqa: E402
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 SHARED = pathlib.Path(os.environ.get("TFGRASP_SHARED", REPO.parent / "shared"))
@@ -126,6 +127,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", type=float, default=0.002)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--input-scale", type=float, default=1.0,
+                   help="train on input x this; folded into the patch embedding on export")
+    p.add_argument("--shuffle", action="store_true",
+                   help="pixel-shuffle PatchExpand (not the reference layout; scored by pyeval)")
+    p.add_argument("--fit-images", type=int, default=16,
+                   help="training images scored at each evaluation (training-set fit)")
     p.add_argument("--bf16", action="store_true",
                    help="bfloat16 autocast for the forward pass (weights and optimiser stay f32)")
     p.add_argument("--log-every", type=int, default=25)
@@ -136,7 +143,7 @@ def parser() -> argparse.ArgumentParser:
 
 RESUME_KEYS = ("embed", "fold", "sim_scenes", "sim_seed", "sim_fraction", "steps", "batch",
                "lr", "min_lr_ratio", "warmup", "weight_decay", "zoom", "shift", "noise", "seed",
-               "bf16")
+               "bf16", "input_scale", "shuffle")
 
 
 def run(args) -> dict:
@@ -152,7 +159,7 @@ def run(args) -> dict:
         sim = data.load_dir(sim_dataset(args.sim_cache, args.sim_seed, args.sim_scenes))
     aug = data.Augment(zoom=tuple(args.zoom), shift=args.shift, noise=args.noise)
 
-    net = model.TFGrasp(in_chans=1, embed_dim=args.embed)
+    net = model.TFGrasp(in_chans=1, embed_dim=args.embed, shuffle=args.shuffle)
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     rng = np.random.default_rng(args.seed)
     torch.manual_seed(args.seed)
@@ -162,6 +169,8 @@ def run(args) -> dict:
               if k in RESUME_KEYS}
     if last.exists():
         ck = torch.load(last, map_location="cpu", weights_only=False)
+        for k, default in (("input_scale", 1.0), ("shuffle", False)):
+            ck["config"].setdefault(k, default)  # written before these options existed
         if ck["config"] != config:
             diff = {k: (ck["config"].get(k), v) for k, v in config.items() if ck["config"].get(k) != v}
             raise SystemExit(f"{last} was written with other arguments: {diff}")
@@ -176,6 +185,19 @@ def run(args) -> dict:
         with open(args.out / "log.jsonl", "a") as log:
             log.write(json.dumps(rec) + "\n")
 
+    def exported():
+        return model.fold_input_scale(net.state_dict(), args.input_scale)
+
+    def score(ids):
+        if args.shuffle:  # the Rust engine runs only the reference layout
+            ev = model.TFGrasp(1, args.embed, shuffle=True)
+            ev.load_state_dict(exported())
+            c, n, _ = pyeval.accuracy(ev, data.load_dir(args.cornell, set(ids)))
+            return {"images": n, "correct": c, "accuracy": c / n, "scorer": "pyeval"}
+        return evaluate(exported(), ids, args.cornell)
+
+    fit_ids = sorted(train_ids)[: args.fit_images]
+
     def save():
         tmp = last.with_suffix(".tmp")
         torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step,
@@ -183,7 +205,7 @@ def run(args) -> dict:
                     "config": config}, tmp)
         os.replace(tmp, last)
         tmp = args.out / "model.tmp"
-        torch.save(net.state_dict(), tmp)
+        torch.save(exported(), tmp)
         os.replace(tmp, args.out / "model.pt")
 
     if step == 0:
@@ -197,7 +219,7 @@ def run(args) -> dict:
         picks = [sim[i] for i in rng.integers(0, len(sim), n_sim)] if n_sim else []
         picks += [cornell[i] for i in rng.integers(0, len(cornell), args.batch - n_sim)]
         views = [data.view(s, aug, rng) for s in picks]
-        x = torch.from_numpy(np.stack([v[0] for v in views]))
+        x = torch.from_numpy(np.stack([v[0] for v in views])) * args.input_scale
         y = torch.from_numpy(np.stack([v[1] for v in views]))
         for g in opt.param_groups:
             g["lr"] = lr_at(step, args)
@@ -217,16 +239,19 @@ def run(args) -> dict:
             acc_loss, acc_n, t0 = 0.0, 0, time.time()
         if step % args.ckpt_every == 0 or step == args.steps:
             save()
-        if held and (step % args.eval_every == 0 or step == args.steps):
+        if step % args.eval_every == 0 or step == args.steps:
             net.eval()
-            torch.save(net.state_dict(), args.out / f"model_step{step}.pt")
-            result = evaluate(net.state_dict(), held, args.cornell)
+            torch.save(exported(), args.out / f"model_step{step}.pt")
+            rec = {"step": step, "epoch": step * args.batch * (1 - args.sim_fraction * bool(sim))
+                   / len(cornell), "train_fit": score(fit_ids)}
+            if held:
+                result = score(held)
+                rec["held_out"] = result
             net.train()
-            emit({"step": step, "epoch": step * args.batch * (1 - args.sim_fraction * bool(sim))
-                  / len(cornell), "held_out": result})
+            emit(rec)
             t0 = time.time()
     if held and not result:
-        result = evaluate(net.state_dict(), held, args.cornell)
+        result = score(held)
     return result
 
 
