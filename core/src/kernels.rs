@@ -919,19 +919,41 @@ mod x86_vnni {
 
 // The int8 kernel on the Armv7E-M / Armv8-M DSP extension (Cortex-M4, M7,
 // M33 with DSP, M55): compiled where the build script sets `tfgrasp_arm_dsp`,
-// and, with the three instructions modelled in Rust, in the host's tests.
+// and, with its instructions modelled in Rust, in the host's tests.
 #[cfg(any(test, tfgrasp_arm_dsp))]
 mod arm_dsp {
-    //! The int8 kernel on the DSP extension. Each 32-bit load holds 4 int8 values. `SXTB16` sign-extends bytes 0
-    //! and 2 into two 16-bit lanes (`SXTB16 ..., ROR #8`: bytes 1 and 3), and
-    //! `SMLAD` adds both lane products to an i32 accumulator: 4 multiply-adds
-    //! in 2 instructions once the operands are unpacked. Blocks of 2 input
-    //! rows x 2 weight rows share every unpacked operand twice (measured
-    //! against 1 x 4 blocks: 4% fewer instructions per frame). The sums are
-    //! exact in i32 (|k x 127 x 127| < 2^31 for every k below 2^17), so the
-    //! results equal the portable kernel's bit for bit.
+    //! The int8 kernel on the DSP extension (the scheme of CMSIS-NN's s8
+    //! matrix kernels). `SXTB16` sign-extends bytes 0 and 2 of a word into two
+    //! 16-bit lanes (`SXTB16 ..., ROR #8`: bytes 1 and 3), and `SMLAD` adds
+    //! both lane products to an i32 accumulator.
+    //!
+    //! A block is 4 input rows against one weight row. The 4 rows are
+    //! expanded once (per call, for all `n` weight rows) into a scratch of
+    //! 16-bit lanes, interleaved so that one pointer walks them: per 4
+    //! reduction steps (a "quad"), row `r`'s even lanes `(a0, a2)` then its
+    //! odd lanes `(a1, a3)`, rows 0..4 in turn. The inner loop per quad is
+    //! one weight load and its two `SXTB16`, two 4-register `LDM`s of the
+    //! expanded rows and 8 `SMLAD`: 13 instructions for 16 multiply-adds,
+    //! in 12 registers (the loop state lives on the stack). One assembly
+    //! call runs up to 64 weight rows and stores their i32 sums; the f32
+    //! epilogue (`sum * (row scale * weight scale)`, as the portable kernel)
+    //! runs over those. Reductions that are not a multiple of 8 (none in the
+    //! TF-Grasp family) or longer than the scratch run the portable kernel.
+    //!
+    //! The sums are exact in i32 (|k x 127 x 127| < 2^31 for every k below
+    //! 2^17), so the results equal the portable kernel's bit for bit.
 
     use super::*;
+
+    /// Input rows of a block.
+    const ROWS: usize = 4;
+    /// Scratch words per quad: even and odd lanes of each of the 4 rows.
+    const QUAD_WORDS: usize = 2 * ROWS;
+    /// Longest reduction the stack scratch holds: embed 24's widest (its
+    /// deepest MLP's hidden layer, 768). Longer ones run the portable kernel.
+    const MAX_K: usize = 768;
+    /// Weight rows per call of the assembly loop.
+    const COLS: usize = 64;
 
     /// The DSP instructions, as inline assembly.
     #[cfg(tfgrasp_arm_dsp)]
@@ -963,21 +985,104 @@ mod arm_dsp {
             r
         }
 
-        /// `acc + a.lo * b.lo + a.hi * b.hi` (16-bit signed lanes).
+        /// One quad of the block's inner loop (see [`dot4`]): c0..c3 are
+        /// r0..r3, the expanded rows come through r8..r11.
+        macro_rules! quad {
+            () => {
+                concat!(
+                    "ldr {x}, [{w}], #4\n",
+                    "ldm {a}!, {{r8, r9, r10, r11}}\n",
+                    "sxtb16 {we}, {x}\n",
+                    "sxtb16 {x}, {x}, ror #8\n",
+                    "smlad r0, r8, {we}, r0\n",
+                    "smlad r0, r9, {x}, r0\n",
+                    "smlad r1, r10, {we}, r1\n",
+                    "smlad r1, r11, {x}, r1\n",
+                    "ldm {a}!, {{r8, r9, r10, r11}}\n",
+                    "smlad r2, r8, {we}, r2\n",
+                    "smlad r2, r9, {x}, r2\n",
+                    "smlad r3, r10, {we}, r3\n",
+                    "smlad r3, r11, {x}, r3\n",
+                )
+            };
+        }
+
+        /// For each of `cols` weight rows (the first at `w`, the next
+        /// `4 * quads + skip` bytes further), the dot products of its first
+        /// `4 * quads` int8 values with the 4 expanded rows at `a`, into
+        /// `sums` (4 per weight row). Two quads an iteration.
+        ///
+        /// # Safety
+        /// `quads` is even and at least 2, `cols >= 1`; `a` (`8 * quads`
+        /// words) and the `cols` weight rows (any alignment) are readable,
+        /// `sums` (`cols` entries) writable.
         #[inline(always)]
-        pub fn smlad(a: u32, b: u32, acc: i32) -> i32 {
-            let r;
-            // SAFETY: as for `sxtb16`; SMLAD may set the sticky Q flag, which
-            // nothing reads (so no `preserves_flags`).
+        pub unsafe fn dot4(
+            a: *const u32,
+            w: *const i8,
+            quads: usize,
+            skip: usize,
+            cols: usize,
+            sums: *mut [i32; 4],
+        ) {
+            // SAFETY: the caller guarantees the reads and writes. The stack
+            // frame (24 bytes, 8-byte aligned as the AAPCS wants) holds
+            //   [sp] end of the rows, [sp+4] their start, [sp+8] the next sum,
+            //   [sp+12] weight rows left, [sp+16] skip,
+            // and is popped before the end; each loop ends (the rows pointer
+            // advances 64 bytes an iteration up to their end, an even
+            // number of quads; the column count falls to 0).
+            // r0..r3 (the sums) and r8..r11 (the rows) are declared clobbered.
             unsafe {
-                asm!("smlad {r}, {a}, {b}, {acc}", r = lateout(reg) r, a = in(reg) a,
-                     b = in(reg) b, acc = in(reg) acc, options(pure, nomem, nostack));
+                asm!(
+                    "sub sp, sp, #24",
+                    "add {x}, {a}, r0, lsl #5",
+                    "str {x}, [sp]",
+                    "str {a}, [sp, #4]",
+                    "str r2, [sp, #8]",
+                    "str r1, [sp, #12]",
+                    "str r3, [sp, #16]",
+                    "3:",
+                    "mov r0, #0",
+                    "mov r1, #0",
+                    "mov r2, #0",
+                    "mov r3, #0",
+                    "1:",
+                    quad!(),
+                    quad!(),
+                    "ldr {x}, [sp]",
+                    "cmp {a}, {x}",
+                    "bne 1b",
+                    "ldr {x}, [sp, #8]",
+                    "stm {x}!, {{r0, r1, r2, r3}}",
+                    "str {x}, [sp, #8]",
+                    "ldr {x}, [sp, #16]",
+                    "add {w}, {w}, {x}",
+                    "ldr {a}, [sp, #4]",
+                    "ldr {x}, [sp, #12]",
+                    "subs {x}, {x}, #1",
+                    "str {x}, [sp, #12]",
+                    "bne 3b",
+                    "add sp, sp, #24",
+                    a = inout(reg) a => _,
+                    w = inout(reg) w => _,
+                    we = out(reg) _,
+                    x = out(reg) _,
+                    inout("r0") quads => _,
+                    inout("r1") cols => _,
+                    inout("r2") sums => _,
+                    inout("r3") skip => _,
+                    out("r8") _,
+                    out("r9") _,
+                    out("r10") _,
+                    out("r11") _,
+                );
             }
-            r
         }
     }
 
-    /// The DSP instructions modelled in Rust, for the host's tests.
+    /// The DSP instructions and the inner loop modelled in Rust, for the
+    /// host's tests.
     #[cfg(not(tfgrasp_arm_dsp))]
     mod insn {
         fn lane(x: u32, shift: u32) -> i32 {
@@ -1000,63 +1105,72 @@ mod arm_dsp {
             acc.wrapping_add(lane(a, 0) * lane(b, 0))
                 .wrapping_add(lane(a, 16) * lane(b, 16))
         }
-    }
 
-    pub(super) use insn::{smlad, sxtb16, sxtb16_ror8};
-
-    /// Four int8 values at `p` as one little-endian word (one unaligned `LDR`;
-    /// safe indexing kept the four byte loads and their bounds checks apart).
-    ///
-    /// # Safety
-    /// `p + 4 <= s.len()`.
-    #[inline(always)]
-    unsafe fn word(s: &[i8], p: usize) -> u32 {
-        debug_assert!(p + 4 <= s.len());
-        // SAFETY: the caller guarantees the 4 bytes are in `s`; any alignment
-        // is fine for `read_unaligned`, and every bit pattern is a u32.
-        u32::from_le(unsafe { s.as_ptr().add(p).cast::<u32>().read_unaligned() })
-    }
-
-    /// Dot products of `R` rows of `a` with `C` weight rows, all `k` long.
-    #[inline(always)]
-    fn dot<const R: usize, const C: usize>(
-        a: [&[i8]; R],
-        w: [&[i8]; C],
-        k: usize,
-    ) -> [[i32; C]; R] {
-        let a = a.map(|r| &r[..k]);
-        let w = w.map(|c| &c[..k]);
-        let full = k - k % 4;
-        let mut acc = [[0i32; C]; R];
-        let mut p = 0;
-        while p < full {
-            let mut we = [0u32; C];
-            let mut wo = [0u32; C];
-            for c in 0..C {
-                // SAFETY: p + 4 <= full <= k, the length of every slice here.
-                let x = unsafe { word(w[c], p) };
-                we[c] = sxtb16(x);
-                wo[c] = sxtb16_ror8(x);
-            }
-            for r in 0..R {
+        /// The assembly loop's arithmetic, in its order.
+        ///
+        /// # Safety
+        /// As the assembly version.
+        pub unsafe fn dot4(
+            a: *const u32,
+            mut w: *const i8,
+            quads: usize,
+            skip: usize,
+            cols: usize,
+            sums: *mut [i32; 4],
+        ) {
+            for j in 0..cols {
+                let mut c = [0i32; 4];
+                for q in 0..quads {
+                    // SAFETY: within the ranges the caller guarantees.
+                    let (x, g) = unsafe {
+                        (
+                            u32::from_le(w.cast::<u32>().read_unaligned()),
+                            core::slice::from_raw_parts(a.add(8 * q), 8),
+                        )
+                    };
+                    // SAFETY: as above (one past the row at most).
+                    w = unsafe { w.add(4) };
+                    let (we, wo) = (sxtb16(x), sxtb16_ror8(x));
+                    for (r, c) in c.iter_mut().enumerate() {
+                        *c = smlad(g[2 * r + 1], wo, smlad(g[2 * r], we, *c));
+                    }
+                }
                 // SAFETY: as above.
-                let x = unsafe { word(a[r], p) };
-                let (ae, ao) = (sxtb16(x), sxtb16_ror8(x));
-                for c in 0..C {
-                    acc[r][c] = smlad(ao, wo[c], smlad(ae, we[c], acc[r][c]));
+                unsafe {
+                    *sums.add(j) = c;
+                    w = w.wrapping_add(skip);
                 }
             }
-            p += 4;
         }
-        while p < k {
-            for r in 0..R {
-                for c in 0..C {
-                    acc[r][c] += i32::from(a[r][p]) * i32::from(w[c][p]);
-                }
+    }
+
+    #[cfg(all(test, not(tfgrasp_arm_dsp)))]
+    pub(super) use insn::smlad;
+    pub(super) use insn::{sxtb16, sxtb16_ror8};
+
+    /// Writes the expanded, interleaved form of `rows` rows of `a` (each `k`
+    /// long; the missing ones of a block as zeros) for `quads` quads.
+    #[inline(always)]
+    fn expand(a: &[i8], k: usize, rows: usize, quads: usize, scratch: &mut [u32]) {
+        for r in 0..ROWS {
+            let row = if r < rows {
+                &a[r * k..][..4 * quads]
+            } else {
+                &[]
+            };
+            for q in 0..quads {
+                let (even, odd) = match row.get(4 * q..4 * q + 4) {
+                    Some(b) => {
+                        let x =
+                            u32::from_le_bytes([b[0] as u8, b[1] as u8, b[2] as u8, b[3] as u8]);
+                        (sxtb16(x), sxtb16_ror8(x))
+                    }
+                    None => (0, 0),
+                };
+                scratch[q * QUAD_WORDS + 2 * r] = even;
+                scratch[q * QUAD_WORDS + 2 * r + 1] = odd;
             }
-            p += 1;
         }
-        acc
     }
 
     /// The [`GemmI8`] of the DSP kernel set.
@@ -1073,43 +1187,70 @@ mod arm_dsp {
             && out.len() >= m * n
             && s.len() >= m
             && w.scales.len() >= n
+            && w.stride >= k
             && (n == 0 || w.data.len() >= (n - 1) * w.stride + k);
-        if !covered {
-            return gemm_i8_body(a, s, m, w, out, acc);
-        }
-        let row = |i: usize| &a[i * k..(i + 1) * k];
-        let mut col = 0;
-        while col < n {
-            let cc = if col + 2 <= n { 2 } else { 1 };
-            let mut i = 0;
-            while i < m {
-                let rr = if i + 2 <= m { 2 } else { 1 };
-                let mut emit = |r: usize, c: usize, sum: i32| {
-                    let v = sum as f32 * (s[i + r] * w.scales[col + c]);
-                    write(&mut out[(i + r) * n + col + c], v, acc);
-                };
-                match (rr, cc) {
-                    (2, 2) => {
-                        let d = dot([row(i), row(i + 1)], [w.row(col), w.row(col + 1)], k);
-                        for (r, c) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
-                            emit(r, c, d[r][c]);
-                        }
-                    }
-                    (2, _) => {
-                        let d = dot([row(i), row(i + 1)], [w.row(col)], k);
-                        emit(0, 0, d[0][0]);
-                        emit(1, 0, d[1][0]);
-                    }
-                    (_, 2) => {
-                        let d = dot([row(i)], [w.row(col), w.row(col + 1)], k);
-                        emit(0, 0, d[0][0]);
-                        emit(0, 1, d[0][1]);
-                    }
-                    _ => emit(0, 0, dot([row(i)], [w.row(col)], k)[0][0]),
-                }
-                i += rr;
+        // One scratch size per range of `k`, so that short reductions clear
+        // a short scratch.
+        match k {
+            _ if !covered || k == 0 || k % 8 != 0 || k > MAX_K => {
+                gemm_i8_body(a, s, m, w, out, acc)
             }
-            col += cc;
+            ..=64 => blocks::<{ 64 / 4 * QUAD_WORDS }>(a, s, m, w, out, acc),
+            ..=192 => blocks::<{ 192 / 4 * QUAD_WORDS }>(a, s, m, w, out, acc),
+            ..=384 => blocks::<{ 384 / 4 * QUAD_WORDS }>(a, s, m, w, out, acc),
+            _ => blocks::<{ MAX_K / 4 * QUAD_WORDS }>(a, s, m, w, out, acc),
+        }
+    }
+
+    /// [`gemm_i8`] with a scratch of `WORDS` words (at least `2 * k`; the
+    /// caller checked that the operands cover the shapes and that `k` is a
+    /// multiple of 8).
+    #[inline(never)]
+    fn blocks<const WORDS: usize>(
+        a: &[i8],
+        s: &[f32],
+        m: usize,
+        w: &Matrix<'_, i8>,
+        out: &mut [f32],
+        acc: bool,
+    ) {
+        let (k, n) = (w.cols, w.rows);
+        let quads = k / 4;
+        let mut scratch = [0u32; WORDS];
+        let scratch = &mut scratch[..quads * QUAD_WORDS];
+        let mut sums = [[0i32; ROWS]; COLS];
+        let mut i = 0;
+        while i < m {
+            let rows = ROWS.min(m - i);
+            expand(&a[i * k..(i + rows) * k], k, rows, quads, scratch);
+            let mut col = 0;
+            while col < n {
+                let cols = COLS.min(n - col);
+                // SAFETY: quads is even and >= 2 (k a multiple of 8, k >= 8),
+                // cols >= 1; the scratch holds 8 * quads words, the weight
+                // rows col..col + cols lie in `w.data` (checked by the
+                // caller), and `sums` has COLS >= cols entries.
+                unsafe {
+                    insn::dot4(
+                        scratch.as_ptr(),
+                        w.data.as_ptr().add(col * w.stride),
+                        quads,
+                        w.stride - k,
+                        cols,
+                        sums.as_mut_ptr(),
+                    )
+                };
+                let scales = &w.scales[col..col + cols];
+                for r in 0..rows {
+                    let sr = s[i + r];
+                    let o = &mut out[(i + r) * n + col..][..cols];
+                    for ((o, d), ws) in o.iter_mut().zip(&sums[..cols]).zip(scales) {
+                        write(o, d[r] as f32 * (sr * ws), acc);
+                    }
+                }
+                col += cols;
+            }
+            i += rows;
         }
     }
 }
@@ -1371,7 +1512,18 @@ mod tests {
 
     #[test]
     fn dsp_int8_kernel_agrees_bit_for_bit() {
-        for (m, n, k) in SHAPES {
+        // Beyond the shared shapes: each scratch size at its limit, odd quad
+        // counts, and reductions past the scratch (the portable fallback).
+        let extra = [
+            (49, 24, 24),
+            (8, 3, 64),
+            (5, 2, 68),
+            (9, 5, 192),
+            (4, 3, 388),
+            (6, 2, 768),
+            (3, 2, 772),
+        ];
+        for (m, n, k) in SHAPES.into_iter().chain(extra) {
             let a: std::vec::Vec<i8> = values(m * k, 11).map(|v| (v * 127.0) as i8).collect();
             let mut w: std::vec::Vec<i8> = values(n * k, 12).map(|v| (v * 127.0) as i8).collect();
             // The extremes, where a 16-bit lane product would overflow if
@@ -1386,14 +1538,32 @@ mod tests {
                 data: &w,
                 scales: &ws,
             };
-            let mut reference = std::vec![0.0f32; m * n];
-            gemm_i8_body(&a, &s, m, &mat, &mut reference, false);
-            let mut out = std::vec![3.0f32; m * n];
-            arm_dsp::gemm_i8(&a, &s, m, &mat, &mut out, false);
-            assert_eq!(out, reference, "m={m} n={n} k={k}");
-            gemm_i8_body(&a, &s, m, &mat, &mut reference, true);
-            arm_dsp::gemm_i8(&a, &s, m, &mat, &mut out, true);
-            assert_eq!(out, reference, "accumulate m={m} n={n} k={k}");
+            // The same shape as the right-hand column block of a wider matrix.
+            let wide: std::vec::Vec<i8> = w
+                .chunks(k)
+                .flat_map(|r| {
+                    values(8, 15)
+                        .map(|v| (v * 127.0) as i8)
+                        .chain(r.iter().copied())
+                })
+                .collect();
+            let wide = Matrix {
+                rows: n,
+                cols: k + 8,
+                stride: k + 8,
+                data: &wide,
+                scales: &ws,
+            };
+            for mat in [mat, wide.column_block(8, k + 8)] {
+                let mut reference = std::vec![0.0f32; m * n];
+                gemm_i8_body(&a, &s, m, &mat, &mut reference, false);
+                let mut out = std::vec![3.0f32; m * n];
+                arm_dsp::gemm_i8(&a, &s, m, &mat, &mut out, false);
+                assert_eq!(out, reference, "m={m} n={n} k={k} stride={}", mat.stride);
+                gemm_i8_body(&a, &s, m, &mat, &mut reference, true);
+                arm_dsp::gemm_i8(&a, &s, m, &mat, &mut out, true);
+                assert_eq!(out, reference, "accumulate m={m} n={n} k={k}");
+            }
         }
     }
 
