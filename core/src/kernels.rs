@@ -1191,14 +1191,16 @@ mod arm_dsp {
             && (n == 0 || w.data.len() >= (n - 1) * w.stride + k);
         // One scratch size per range of `k`, so that short reductions clear
         // a short scratch.
-        match k {
-            _ if !covered || k == 0 || k % 8 != 0 || k > MAX_K => {
-                gemm_i8_body(a, s, m, w, out, acc)
-            }
-            ..=64 => blocks::<{ 64 / 4 * QUAD_WORDS }>(a, s, m, w, out, acc),
-            ..=192 => blocks::<{ 192 / 4 * QUAD_WORDS }>(a, s, m, w, out, acc),
-            ..=384 => blocks::<{ 384 / 4 * QUAD_WORDS }>(a, s, m, w, out, acc),
-            _ => blocks::<{ MAX_K / 4 * QUAD_WORDS }>(a, s, m, w, out, acc),
+        if !covered || k == 0 || k % 8 != 0 || k > MAX_K {
+            gemm_i8_body(a, s, m, w, out, acc)
+        } else if k <= 64 {
+            blocks::<{ 64 / 4 * QUAD_WORDS }>(a, s, m, w, out, acc)
+        } else if k <= 192 {
+            blocks::<{ 192 / 4 * QUAD_WORDS }>(a, s, m, w, out, acc)
+        } else if k <= 384 {
+            blocks::<{ 384 / 4 * QUAD_WORDS }>(a, s, m, w, out, acc)
+        } else {
+            blocks::<{ MAX_K / 4 * QUAD_WORDS }>(a, s, m, w, out, acc)
         }
     }
 
