@@ -38,6 +38,24 @@ enum Command {
     Eval(EvalArgs),
     /// Compare the accuracy of a checkpoint and a blob; exit 1 if the gap exceeds the tolerance.
     Check(CheckArgs),
+    /// Write a safetensors checkpoint of random weights (tests, firmware bring-up).
+    RandomCheckpoint(RandomCheckpointArgs),
+}
+
+#[derive(clap::Args)]
+struct RandomCheckpointArgs {
+    /// Seed of the weights: one seed is one model on every machine.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Channels of the embedding (24 or 48 for the shipped shapes).
+    #[arg(long, default_value_t = 24)]
+    embed: u16,
+    /// Input channels: 1 depth, 3 RGB, 4 RGB-D.
+    #[arg(long, default_value_t = 1)]
+    in_chans: u8,
+    /// Where to write the .safetensors file.
+    #[arg(long, short)]
+    output: PathBuf,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -179,6 +197,7 @@ fn main() -> ExitCode {
         Command::Convert(args) => convert(&args).map(|()| ExitCode::SUCCESS),
         Command::Eval(args) => eval_cmd(&args).map(|()| ExitCode::SUCCESS),
         Command::Check(args) => check(&args),
+        Command::RandomCheckpoint(args) => random_checkpoint(&args).map(|()| ExitCode::SUCCESS),
     };
     cli::exit_code(result)
 }
@@ -248,6 +267,23 @@ fn convert(args: &ConvertArgs) -> Result<()> {
         blob.as_bytes().len() as f64 / 1e6,
         precision_name(precision),
         kib(working),
+    )?;
+    Ok(())
+}
+
+fn random_checkpoint(args: &RandomCheckpointArgs) -> Result<()> {
+    let cfg = tfgrasp_core::ModelConfig::new(args.in_chans, args.embed);
+    cfg.validate()
+        .map_err(|e| anyhow!("no such network: {e}"))?;
+    let ck = checkpoint::random::random_checkpoint(&cfg, args.seed);
+    let bytes = checkpoint::safetensors::write(&ck)?;
+    write_atomically(&args.output, &bytes)?;
+    outln!(
+        "wrote {}: random weights, seed {}, embed {}, {} input channel(s)",
+        args.output.display(),
+        args.seed,
+        args.embed,
+        args.in_chans
     )?;
     Ok(())
 }

@@ -112,6 +112,57 @@ fn blob(precision: &str) -> PathBuf {
 }
 
 #[test]
+fn random_checkpoints_convert_and_are_one_model_per_seed() {
+    let file = |name: &str| tmp().join(name).to_str().unwrap().to_owned();
+    for (name, seed) in [
+        ("r7a.safetensors", "7"),
+        ("r7b.safetensors", "7"),
+        ("r8.safetensors", "8"),
+    ] {
+        let out = run(&["random-checkpoint", "--seed", seed, "-o", &file(name)]);
+        assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+        assert!(
+            stdout(&out).contains("random weights, seed"),
+            "{}",
+            stdout(&out)
+        );
+    }
+    let bytes = |name: &str| std::fs::read(file(name)).unwrap();
+    assert_eq!(bytes("r7a.safetensors"), bytes("r7b.safetensors"));
+    assert_ne!(bytes("r7a.safetensors"), bytes("r8.safetensors"));
+    let out = run(&[
+        "convert",
+        &file("r7a.safetensors"),
+        "--precision",
+        "f16",
+        "-o",
+        &file("r7a.f16.tfg"),
+    ]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(stdout(&out).contains("f16 blob"), "{}", stdout(&out));
+    assert_error(
+        &run(&[
+            "random-checkpoint",
+            "--embed",
+            "20",
+            "-o",
+            &file("bad.safetensors"),
+        ]),
+        "embed dim 20",
+    );
+    assert_error(
+        &run(&[
+            "random-checkpoint",
+            "--in-chans",
+            "2",
+            "-o",
+            &file("bad.safetensors"),
+        ]),
+        "2 input channels",
+    );
+}
+
+#[test]
 fn convert_writes_all_precisions() {
     let sizes: Vec<u64> = ["f32", "f16", "int8"]
         .iter()
@@ -466,7 +517,9 @@ fn closed_stdout_exits_quietly_in_every_subcommand() {
     let f32_blob = blob("f32");
     let ds = small_cornell();
     let output = tmp().join("pipe.f16.tfg");
-    let cases: [&[&str]; 4] = [
+    let random = tmp().join("pipe.safetensors");
+    let cases: [&[&str]; 5] = [
+        &["random-checkpoint", "--output", random.to_str().unwrap()],
         &[
             "convert",
             ck,

@@ -9,7 +9,8 @@
 # Models: the shipped embed-24 int8 model (weights/, TFGRASP_FIRMWARE_MODEL
 # overrides the file name) on Cornell frames of $TFGRASP_SHARED/data/cornell/01
 # (default ../shared beside the repository), and an int8 model with random weights
-# (`tfgrasp firmware random-model`). Fails, never skips, when data or QEMU is missing.
+# (`tfgrasp-quantize random-checkpoint`, converted to int8 calibrated on two Cornell
+# frames). Fails, never skips, when data or QEMU is missing.
 set -euo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
@@ -29,15 +30,17 @@ esac
 model=$repo/weights/${TFGRASP_FIRMWARE_MODEL:-trained_c24_d_cornell01.int8.tfg}
 [ -f "$model" ] || { echo "test.sh: model missing: $model" >&2; exit 1; }
 
-(cd "$repo" && cargo build --release --quiet -p tfgrasp)
+(cd "$repo" && cargo build --release --quiet -p tfgrasp -p tfgrasp-quantize)
 (cd "$here" && cargo build --release --quiet --target "$target")
 export TFGRASP_BIN=$repo/target/release/tfgrasp
 elf=$here/target/$target/release/tfgrasp-firmware
 
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
-"$TFGRASP_BIN" firmware random-model --seed 7 -o "$tmp/random.tfg" \
-  --calibrate "$cornell/pcd0101d.tiff" "$cornell/pcd0102d.tiff"
+quantize=$repo/target/release/tfgrasp-quantize
+"$quantize" random-checkpoint --seed 7 -o "$tmp/random.safetensors" >/dev/null
+"$quantize" convert "$tmp/random.safetensors" --precision int8 --method minmax \
+  --calibrate "cornell:$shared/data/cornell" --calibration-images 2 -o "$tmp/random.tfg" >/dev/null
 
 grasps_of() {
   grep -o '"grasps":\[[^]]*\]' <<<"$1" || echo "no grasps in: $1"

@@ -1,6 +1,6 @@
 //! The host side of the microcontroller firmware (`runner/firmware`): the
 //! images the flasher writes (model blob, prepared frame), the parsing of the
-//! firmware's report, and a random-weight model for tests.
+//! firmware's report.
 //!
 //! Image layout (the firmware's `image` module reads it): a 64-byte header,
 //! a 4-byte magic then little-endian u32 fields, and the payload at offset 64.
@@ -14,8 +14,7 @@ use std::collections::BTreeMap;
 
 use tfgrasp_core::config::MAP_PIXELS;
 use tfgrasp_core::preprocess::{prepare_depth, prepare_rgb, Crop, DepthFrame, RgbFrame};
-use tfgrasp_core::{Grasp, ModelConfig};
-use tfgrasp_quantize::checkpoint::{self, Checkpoint, Tensor, TensorData};
+use tfgrasp_core::Grasp;
 
 use crate::frame::{DepthImage, RgbImage};
 use crate::pipeline::{crop_for, DetectError, DetectOptions};
@@ -179,50 +178,6 @@ pub fn parse_report(text: &str) -> Result<FirmwareReport, String> {
     Ok(report)
 }
 
-/// "Scaled random" weights as the reference fixtures' (see
-/// `shared/reference/README.md`): Linear and conv weights normal with std
-/// 1/sqrt(fan_in), biases std 0.1, LayerNorm gains 1 + std 0.2, relative
-/// position bias tables standard normal. Deterministic in `seed`.
-pub fn random_checkpoint(cfg: &ModelConfig, seed: u64) -> Checkpoint {
-    let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    let mut uniform = move || {
-        // xorshift64*: plenty for test weights.
-        state ^= state >> 12;
-        state ^= state << 25;
-        state ^= state >> 27;
-        ((state.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 40) as f64 + 0.5) / (1u64 << 24) as f64
-    };
-    let mut normal = move || {
-        // Box-Muller.
-        let (u, v) = (uniform(), uniform());
-        (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-    };
-    let mut tensors = BTreeMap::new();
-    for (name, shape) in checkpoint::expected_tensors(cfg) {
-        let n: usize = shape.iter().product();
-        let is_norm = name.contains("norm") && shape.len() == 1;
-        let (mean, std) = if name.ends_with("relative_position_bias_table") {
-            (0.0, 1.0)
-        } else if is_norm && name.ends_with(".weight") {
-            (1.0, 0.2)
-        } else if name.ends_with(".bias") {
-            (0.0, 0.1)
-        } else {
-            let fan_in: usize = shape[1..].iter().product();
-            (0.0, 1.0 / (fan_in.max(1) as f64).sqrt())
-        };
-        let data = (0..n).map(|_| (mean + std * normal()) as f32).collect();
-        tensors.insert(
-            name,
-            Tensor {
-                shape,
-                data: TensorData::F32(data),
-            },
-        );
-    }
-    Checkpoint { tensors }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -258,14 +213,5 @@ mod tests {
         assert!(parse_report("error arena too small\n")
             .unwrap_err()
             .contains("arena too small"));
-    }
-
-    #[test]
-    fn random_checkpoints_are_complete_and_deterministic() {
-        let cfg = ModelConfig::DEPTH_C24;
-        let a = random_checkpoint(&cfg, 1);
-        assert_eq!(a, random_checkpoint(&cfg, 1));
-        assert_ne!(a, random_checkpoint(&cfg, 2));
-        checkpoint::validate(&a, &cfg).unwrap();
     }
 }

@@ -62,8 +62,6 @@ enum FirmwareCommand {
     Image(FirmwareImageArgs),
     /// Turn the firmware's semihosting output into one JSON line.
     Report(FirmwareReportArgs),
-    /// Write an int8 model of embed 24 with random weights, calibrated on frames.
-    RandomModel(RandomModelArgs),
 }
 
 #[derive(Args)]
@@ -98,19 +96,6 @@ struct FirmwareReportArgs {
     /// Grasps to report at most, as `detect --grasps`.
     #[arg(long, value_name = "N", default_value_t = 5)]
     grasps: usize,
-}
-
-#[derive(Args)]
-struct RandomModelArgs {
-    /// Seed of the weights.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Depth frames to calibrate the int8 activation scales on (centred crops, min-max).
-    #[arg(long = "calibrate", value_name = "FRAME", required = true, num_args = 1..)]
-    frames: Vec<PathBuf>,
-    /// Where to write the blob.
-    #[arg(long, short, value_name = "M.tfg")]
-    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -230,7 +215,6 @@ fn main() -> ExitCode {
         Command::Bench(args) => bench(args),
         Command::Firmware(FirmwareCommand::Image(args)) => firmware_image(args),
         Command::Firmware(FirmwareCommand::Report(args)) => firmware_report(args),
-        Command::Firmware(FirmwareCommand::RandomModel(args)) => random_model(args),
     };
     cli::exit_code(result.map(|()| ExitCode::SUCCESS))
 }
@@ -454,15 +438,7 @@ fn firmware_report(args: &FirmwareReportArgs) -> Result<()> {
         .grasps
         .iter()
         .take(args.grasps)
-        .map(|g| JsonGrasp {
-            row: g.row,
-            col: g.col,
-            angle: g.angle,
-            length: g.length,
-            width: g.jaw,
-            quality: g.quality,
-            camera: None,
-        })
+        .map(|g| JsonGrasp::new(g, None))
         .collect();
     let mem = |k: &str| report.memory.get(k).copied().unwrap_or(0);
     let phases: serde_json::Map<String, serde_json::Value> = report
@@ -488,31 +464,6 @@ fn firmware_report(args: &FirmwareReportArgs) -> Result<()> {
     Ok(())
 }
 
-fn random_model(args: &RandomModelArgs) -> Result<()> {
-    use tfgrasp_core::Model;
-    use tfgrasp_quantize::calibrate::{Calibrator, Method};
-    use tfgrasp_quantize::convert::build_blob;
-
-    let cfg = tfgrasp_core::ModelConfig::DEPTH_C24;
-    let ck = firmware::random_checkpoint(&cfg, args.seed);
-    let f32_blob = build_blob(&ck, &cfg, Precision::F32, None)?;
-    let model = Model::from_bytes(f32_blob.as_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut inputs = Vec::new();
-    for path in &args.frames {
-        let depth = load(path, frame::load_depth)?;
-        let (_, input) = firmware::prepared_input(1, &depth, None, &DetectOptions::default())
-            .with_context(|| path.display().to_string())?;
-        inputs.push(input);
-    }
-    let mut cal = Calibrator::default();
-    cal.observe_inputs(&model, inputs.iter().map(Vec::as_slice))
-        .map_err(|e| anyhow::anyhow!("calibration: {e}"))?;
-    let scales = cal.scales(Method::MinMax);
-    let blob = build_blob(&ck, &cfg, Precision::Int8, Some(&scales))?;
-    std::fs::write(&args.out, blob.as_bytes())
-        .with_context(|| format!("cannot write {}", args.out.display()))
-}
-
 #[derive(Serialize)]
 struct JsonCamera {
     x: f64,
@@ -535,6 +486,23 @@ struct JsonGrasp {
     camera: Option<Option<JsonCamera>>,
 }
 
+impl JsonGrasp {
+    /// The fields `detect --json` prints, in frame pixels; `camera` as for
+    /// [`JsonGrasp::camera`]. The firmware report uses the same, so its grasps
+    /// compare with the host's as text.
+    fn new(g: &tfgrasp_core::Grasp, camera: Option<Option<JsonCamera>>) -> Self {
+        Self {
+            row: g.row,
+            col: g.col,
+            angle: g.angle,
+            length: g.length,
+            width: g.jaw,
+            quality: g.quality,
+            camera,
+        }
+    }
+}
+
 fn frame_json(
     path: &Path,
     depth: &DepthImage,
@@ -544,14 +512,8 @@ fn frame_json(
     let grasps: Vec<JsonGrasp> = result
         .grasps
         .iter()
-        .map(|g| JsonGrasp {
-            row: g.row,
-            col: g.col,
-            angle: g.angle,
-            length: g.length,
-            width: g.jaw,
-            quality: g.quality,
-            camera: opts.intrinsics.map(|_| {
+        .map(|g| {
+            let camera = opts.intrinsics.map(|_| {
                 g.camera.map(|c| JsonCamera {
                     x: c.position_m[0],
                     y: c.position_m[1],
@@ -559,7 +521,8 @@ fn frame_json(
                     yaw: c.yaw_rad,
                     opening: c.opening_m,
                 })
-            }),
+            });
+            JsonGrasp::new(&g.to_core(), camera)
         })
         .collect();
     json!({

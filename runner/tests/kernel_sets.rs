@@ -6,11 +6,11 @@
 
 use std::path::PathBuf;
 
-use tfgrasp::firmware::random_checkpoint;
 use tfgrasp::frame::load_depth;
 use tfgrasp::pipeline::{kernel_sets, DetectOptions, Detector, FrameResult};
 use tfgrasp_core::{ModelConfig, Precision};
 use tfgrasp_host::blob::AlignedBlob;
+use tfgrasp_quantize::checkpoint::random::random_checkpoint;
 use tfgrasp_quantize::convert::build_blob;
 
 fn shared() -> PathBuf {

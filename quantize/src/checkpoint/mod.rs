@@ -38,6 +38,7 @@ use tfgrasp_core::config::{ConfigError, ModelConfig};
 mod keys;
 mod pickle;
 pub mod pytorch;
+pub mod random;
 pub mod safetensors;
 
 pub use keys::{derive_attn_mask, derive_relative_position_index, expected_buffers};

@@ -4,11 +4,41 @@
 //! widened to f32 exactly. Any other element type is an error naming the
 //! tensor. The crate validates the header (offsets inside the buffer, no
 //! overlap, shape consistent with the byte length) before any tensor is read.
+//! [`write`] stores a checkpoint as it is (f32 and i64).
 
+use ::safetensors::tensor::TensorView;
 use ::safetensors::{Dtype, SafeTensors};
 
 use super::pytorch::f16_to_f32;
 use super::{Checkpoint, ImportError, Tensor, TensorData};
+
+/// A checkpoint as safetensors bytes, every tensor in its own element type.
+pub fn write(ck: &Checkpoint) -> Result<Vec<u8>, ImportError> {
+    let bytes: Vec<(&str, Dtype, &[usize], Vec<u8>)> = ck
+        .tensors
+        .iter()
+        .map(|(name, t)| {
+            let (dtype, raw) = match &t.data {
+                TensorData::F32(v) => {
+                    (Dtype::F32, v.iter().flat_map(|x| x.to_le_bytes()).collect())
+                }
+                TensorData::I64(v) => {
+                    (Dtype::I64, v.iter().flat_map(|x| x.to_le_bytes()).collect())
+                }
+            };
+            (name.as_str(), dtype, t.shape.as_slice(), raw)
+        })
+        .collect();
+    let views = bytes
+        .iter()
+        .map(|(name, dtype, shape, raw)| {
+            TensorView::new(*dtype, shape.to_vec(), raw)
+                .map(|v| (*name, v))
+                .map_err(|e| ImportError::Safetensors(format!("`{name}`: {e}")))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    ::safetensors::serialize(views, &None).map_err(|e| ImportError::Safetensors(e.to_string()))
+}
 
 /// Reads a safetensors file from memory.
 pub fn read(bytes: &[u8]) -> Result<Checkpoint, ImportError> {
@@ -69,7 +99,6 @@ pub fn read(bytes: &[u8]) -> Result<Checkpoint, ImportError> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ::safetensors::tensor::TensorView;
 
     fn file(tensors: &[(&str, Dtype, Vec<usize>, Vec<u8>)]) -> Vec<u8> {
         let views: Vec<(String, TensorView<'_>)> = tensors
@@ -77,6 +106,22 @@ mod tests {
             .map(|(n, d, s, b)| (n.to_string(), TensorView::new(*d, s.clone(), b).unwrap()))
             .collect();
         ::safetensors::serialize(views, &None).unwrap()
+    }
+
+    #[test]
+    fn written_checkpoints_read_back_equal() {
+        let mut ck = Checkpoint::default();
+        for (name, shape, data) in [
+            (
+                "w",
+                vec![2, 3],
+                TensorData::F32(vec![1.0, -0.5, 3.25, 0.0, -0.0, 7.0]),
+            ),
+            ("index", vec![2], TensorData::I64(vec![-3, 1 << 40])),
+        ] {
+            ck.tensors.insert(name.into(), Tensor { shape, data });
+        }
+        assert_eq!(read(&write(&ck).unwrap()).unwrap(), ck);
     }
 
     #[test]
