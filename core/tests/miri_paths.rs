@@ -1,8 +1,8 @@
 //! Small, fast cases of the core's portable paths, for Miri (`cargo +nightly miri test
 //! -p tfgrasp-core --test miri_paths`, a step of `.ci/run`): blob parsing and the casts
 //! into the caller's bytes, the memory plan, pre- and post-processing, the portable
-//! kernels. The full-size tests elsewhere take hours under Miri; these take seconds
-//! natively and minutes there. (The SIMD kernels are out of Miri's reach:
+//! kernels. The full-size tests elsewhere take hours under Miri; these take well under
+//! a second natively and about five minutes there in all. (The SIMD kernels are out of Miri's reach:
 //! `Kernels::detect` returns the portable ones under `cfg(miri)`.)
 
 use tfgrasp_core::blob::{BlobError, BASE_ALIGN, FORMAT_VERSION, MAGIC};
@@ -131,13 +131,16 @@ fn portable_kernels_match_plain_sums() {
     }
 }
 
+/// One small cluster of holes: the seeding sweep visits the whole crop once and the
+/// relaxation only the cluster's box (about three minutes under Miri on a busy machine).
 #[test]
-#[cfg_attr(miri, ignore = "a full 224x224 frame takes many minutes under Miri")]
 fn depth_preprocessing_fills_holes_and_checks_the_crop() {
     let (w, h) = (IMAGE_SIZE + 6, IMAGE_SIZE);
     let mut depth: Vec<f32> = (0..w * h).map(|i| 0.6 + (i % w) as f32 * 1e-4).collect();
-    for d in depth.iter_mut().skip(1000).step_by(97) {
-        *d = f32::NAN;
+    for r in 100..103 {
+        for c in 50..53 {
+            depth[r * w + c] = f32::NAN;
+        }
     }
     let frame = DepthFrame::Metres {
         data: &depth,
@@ -146,7 +149,7 @@ fn depth_preprocessing_fills_holes_and_checks_the_crop() {
     };
     let mut out = vec![0.0f32; MAP_PIXELS];
     let stats = prepare_depth(&frame, Crop { top: 0, left: 3 }, &mut out).unwrap();
-    assert!(stats.filled > 0);
+    assert_eq!(stats.filled, 9);
     assert!(out.iter().all(|v| v.is_finite()));
     assert!(matches!(
         prepare_depth(&frame, Crop { top: 1, left: 0 }, &mut out),
@@ -154,14 +157,18 @@ fn depth_preprocessing_fills_holes_and_checks_the_crop() {
     ));
 }
 
+/// One peak and no quality blur (sigma 0: blurring a whole 224x224 plane takes Miri
+/// over ten minutes, the rest of this case about twenty seconds); the angle and width
+/// blurs at the peak still run.
 #[test]
-#[cfg_attr(miri, ignore = "a full 224x224 frame takes many minutes under Miri")]
 fn postprocessing_finds_the_peak() {
     let mut quality = vec![0.0f32; MAP_PIXELS];
     let (pr, pc) = (100usize, 60usize);
+    // A pyramid, so the peak survives a narrow blur at its centre.
     for r in pr - 3..=pr + 3 {
         for c in pc - 3..=pc + 3 {
-            quality[r * IMAGE_SIZE + c] = 0.9;
+            let ring = r.abs_diff(pr).max(c.abs_diff(pc));
+            quality[r * IMAGE_SIZE + c] = 0.9 - 0.1 * ring as f32;
         }
     }
     let angle = vec![0.25f32; MAP_PIXELS];
@@ -172,9 +179,16 @@ fn postprocessing_finds_the_peak() {
         width: &width,
         scales: MapScales::UNIT,
     };
-    let mut found = heapless::Vec::<_, 4>::new();
-    detect_grasps(&mut maps, &PostParams::default(), &mut found).unwrap();
+    let params = PostParams {
+        quality_sigma: 0.0,
+        angle_sigma: 0.5,
+        width_sigma: 0.5,
+        ..PostParams::default()
+    };
+    let mut found = heapless::Vec::<_, 1>::new();
+    detect_grasps(&mut maps, &params, &mut found).unwrap();
     let g = found.first().expect("a grasp");
     assert_eq!((g.row, g.col), (pr as f32, pc as f32));
     assert!((g.angle - 0.25).abs() < 1e-5);
+    assert!((g.length - 0.2 * params.width_scale).abs() < 1e-3);
 }
