@@ -27,6 +27,25 @@ import pyeval  # noqa: E402
 import train  # noqa: E402
 
 
+@torch.no_grad()
+def head_fit(net, samples) -> dict:
+    """Per head on the evaluation crops: correlation of prediction and target on grasp pixels.
+
+    A head stuck at an input-independent output has correlation near 0 (cos/sin: near 0
+    also means the angle is not learned).
+    """
+    views = [data.view(s, data.Augment.none(), None) for s in samples]
+    out = net.eval()(torch.from_numpy(np.stack([v[0] for v in views])))
+    t = np.stack([v[1] for v in views])
+    on = t[:, 0] > 0.5
+    res = {}
+    for i, name in enumerate(("quality", "cos", "sin", "width")):
+        p = out[i][:, 0].numpy()
+        sel = np.ones_like(on) if name == "quality" else on
+        res[f"corr_{name}"] = round(float(np.corrcoef(p[sel], t[:, i][sel])[0, 1]), 3)
+    return res
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--cornell", type=pathlib.Path, default=train.SHARED / "data" / "cornell")
@@ -39,6 +58,9 @@ def main():
     p.add_argument("--input-scale", type=float, default=1.0)
     p.add_argument("--shuffle", action="store_true")
     p.add_argument("--aug", action="store_true")
+    p.add_argument("--no-rotate", action="store_true", help="with --aug: no rotation")
+    p.add_argument("--angle-weight", type=float, default=1.0,
+                   help="loss weight of the cos and sin maps")
     p.add_argument("--bf16", action="store_true")
     p.add_argument("--eval-every", type=int, default=100)
     a = p.parse_args()
@@ -48,7 +70,7 @@ def main():
     held = set(train.folds(ids, 0))
     chosen = [i for i in ids if i not in held][: a.images]
     samples = data.load_dir(a.cornell, set(chosen))
-    aug = data.Augment() if a.aug else data.Augment.none()
+    aug = data.Augment(rotate=not a.no_rotate) if a.aug else data.Augment.none()
     net = model.TFGrasp(1, a.embed, shuffle=a.shuffle)
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=0.01)
     rng = np.random.default_rng(0)
@@ -61,7 +83,7 @@ def main():
         y = torch.from_numpy(np.stack([v[1] for v in views]))
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=a.bf16):
             pred = net(x)
-        loss = train.loss_fn([q.float() for q in pred], y)
+        loss = train.loss_fn([q.float() for q in pred], y, a.angle_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -78,7 +100,8 @@ def main():
             with torch.no_grad():
                 q = ev.eval()(torch.from_numpy(np.stack([pyeval.eval_crop(s)[0] for s in samples])))[0]
             peaks = [list(map(int, np.unravel_index(int(m.argmax()), m.shape))) for m in q[:, 0]]
-            print(json.dumps({"step": step, "train_top1": f"{c}/{k}", "peaks": peaks}), flush=True)
+            print(json.dumps({"step": step, "train_top1": f"{c}/{k}", "peaks": peaks,
+                              **head_fit(ev, samples)}), flush=True)
 
 
 if __name__ == "__main__":

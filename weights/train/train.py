@@ -100,9 +100,11 @@ def lr_at(step: int, args) -> float:
     return args.lr * (args.min_lr_ratio + (1 - args.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
 
 
-def loss_fn(pred, tgt):
+def loss_fn(pred, tgt, angle_weight: float = 1.0):
+    """Squared error per map weighted by 1 + 10 x quality; cos and sin x `angle_weight`."""
     w = 1 + 10 * tgt[:, 0:1]
-    return sum(((p - tgt[:, i : i + 1]) ** 2 * w).mean() for i, p in enumerate(pred))
+    k = (1.0, angle_weight, angle_weight, 1.0)
+    return sum(k[i] * ((p - tgt[:, i : i + 1]) ** 2 * w).mean() for i, p in enumerate(pred))
 
 
 def parser() -> argparse.ArgumentParser:
@@ -131,6 +133,8 @@ def parser() -> argparse.ArgumentParser:
                    help="train on input x this; folded into the patch embedding on export")
     p.add_argument("--shuffle", action="store_true",
                    help="pixel-shuffle PatchExpand (not the reference layout; scored by pyeval)")
+    p.add_argument("--angle-weight", type=float, default=1.0,
+                   help="loss weight of the cos and sin maps")
     p.add_argument("--fit-images", type=int, default=16,
                    help="training images scored at each evaluation (training-set fit)")
     p.add_argument("--bf16", action="store_true",
@@ -143,7 +147,7 @@ def parser() -> argparse.ArgumentParser:
 
 RESUME_KEYS = ("embed", "fold", "sim_scenes", "sim_seed", "sim_fraction", "steps", "batch",
                "lr", "min_lr_ratio", "warmup", "weight_decay", "zoom", "shift", "noise", "seed",
-               "bf16", "input_scale", "shuffle")
+               "bf16", "input_scale", "shuffle", "angle_weight")
 
 
 def run(args) -> dict:
@@ -169,7 +173,7 @@ def run(args) -> dict:
               if k in RESUME_KEYS}
     if last.exists():
         ck = torch.load(last, map_location="cpu", weights_only=False)
-        for k, default in (("input_scale", 1.0), ("shuffle", False)):
+        for k, default in (("input_scale", 1.0), ("shuffle", False), ("angle_weight", 1.0)):
             ck["config"].setdefault(k, default)  # written before these options existed
         if ck["config"] != config:
             diff = {k: (ck["config"].get(k), v) for k, v in config.items() if ck["config"].get(k) != v}
@@ -225,7 +229,7 @@ def run(args) -> dict:
             g["lr"] = lr_at(step, args)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
             pred = net(x)
-        loss = loss_fn([p.float() for p in pred], y)
+        loss = loss_fn([p.float() for p in pred], y, args.angle_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
