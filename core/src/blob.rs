@@ -162,6 +162,9 @@ pub enum BlobError {
     TrailingTensors(u32),
     /// The blob was written on, or is read on, a big-endian target.
     BigEndian,
+    /// A float (f32 or fp16) model, in a build of the core without the
+    /// `float` feature (an int8-only build, as the firmware's).
+    PrecisionNotBuilt(Precision),
 }
 
 impl core::fmt::Display for BlobError {
@@ -202,6 +205,10 @@ impl core::fmt::Display for BlobError {
             }
             Self::TrailingTensors(n) => write!(f, "blob has {n} tensors the network does not use"),
             Self::BigEndian => f.write_str("blobs are little-endian; this target is big-endian"),
+            Self::PrecisionNotBuilt(p) => write!(
+                f,
+                "{p:?} model: this build of the engine runs int8 models only (core feature `float` is off)"
+            ),
         }
     }
 }

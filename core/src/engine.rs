@@ -1,6 +1,7 @@
 //! The public entry points: [`Model`] (a checked blob) and [`Engine`] (one
 //! frame at a time in a caller-provided arena).
 
+#[cfg(feature = "float")]
 use half::f16;
 
 use crate::blob::{Blob, BlobError, Header, Precision};
@@ -10,7 +11,9 @@ use crate::grasp::Grasp;
 use crate::kernels::Kernels;
 use crate::maps::{GraspMaps, MapElem, MapScales};
 use crate::network::{BlobSource, Network};
-use crate::numerics::{Int8, Numerics, F16, F32};
+use crate::numerics::{Int8, Numerics};
+#[cfg(feature = "float")]
+use crate::numerics::{F16, F32};
 use crate::plan::{MemoryPlan, REGION_ALIGN};
 use crate::points::{Observer, Point};
 use crate::postprocess::{self, PostError, PostParams};
@@ -19,7 +22,9 @@ use crate::preprocess::{self, Crop, DepthFrame, HoleStats, PreprocessError, RgbF
 /// The weights of one precision.
 #[derive(Clone, Debug)]
 enum Weights<'a> {
+    #[cfg(feature = "float")]
     F32(Network<'a, f32>),
+    #[cfg(feature = "float")]
     F16(Network<'a, f16>),
     Int8(Network<'a, i8>),
 }
@@ -40,8 +45,12 @@ impl<'a> Model<'a> {
         let mut src = BlobSource::new(blob.tensors(), header.precision);
         let cfg = header.config;
         let weights = match header.precision {
+            #[cfg(feature = "float")]
             Precision::F32 => Weights::F32(Network::load(&cfg, &mut src)?),
+            #[cfg(feature = "float")]
             Precision::F16 => Weights::F16(Network::load(&cfg, &mut src)?),
+            #[cfg(not(feature = "float"))]
+            p @ (Precision::F32 | Precision::F16) => return Err(BlobError::PrecisionNotBuilt(p)),
             Precision::Int8 => Weights::Int8(Network::load(&cfg, &mut src)?),
         };
         if src.remaining() != 0 {
@@ -295,6 +304,7 @@ impl<'m, 'a> Engine<'m, 'a> {
         let [input, prepare] = carve(self.arena, [self.plan.input, self.plan.prepare]);
         let prepared: &[f32] = &typed(prepare)[..count * MAP_PIXELS];
         match self.model.weights {
+            #[cfg(feature = "float")]
             Weights::F32(_) | Weights::F16(_) => {
                 store_planes::<F32>(typed(input), first, prepared, scale, &mut ())
             }
@@ -308,6 +318,7 @@ impl<'m, 'a> Engine<'m, 'a> {
         let scale = self.scales();
         let [input] = carve(self.arena, [self.plan.input]);
         match self.model.weights {
+            #[cfg(feature = "float")]
             Weights::F32(_) | Weights::F16(_) => {
                 store_planes::<F32>(typed(input), ch, plane, scale, obs)
             }
@@ -333,9 +344,11 @@ impl<'m, 'a> Engine<'m, 'a> {
             obs,
         };
         match &self.model.weights {
+            #[cfg(feature = "float")]
             Weights::F32(net) => {
                 forward::run::<F32, O>(net, &cfg, &self.plan, self.arena, &mut ctx)
             }
+            #[cfg(feature = "float")]
             Weights::F16(net) => {
                 forward::run::<F16, O>(net, &cfg, &self.plan, self.arena, &mut ctx)
             }
@@ -360,6 +373,7 @@ impl<'m, 'a> Engine<'m, 'a> {
         let maps = self.scales().maps();
         let mut out = heapless::Vec::new();
         match self.model.weights {
+            #[cfg(feature = "float")]
             Weights::F32(_) | Weights::F16(_) => {
                 detect_in::<F32, N>(self.arena, &self.plan, maps, params, &mut out)?
             }
@@ -379,6 +393,7 @@ impl<'m, 'a> Engine<'m, 'a> {
         let pixel = pixel.min(MAP_PIXELS - 1);
         let maps = self.scales().maps();
         Ok(match self.model.weights {
+            #[cfg(feature = "float")]
             Weights::F32(_) | Weights::F16(_) => {
                 read_plane::<F32>(self.arena, &self.plan, maps, plane, pixel)
             }

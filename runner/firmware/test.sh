@@ -22,7 +22,6 @@ board=mps2-an500
 
 case $board in
   mps2-an500) target=thumbv7em-none-eabihf ;;
-  mps3-an547) target=thumbv8m.main-none-eabihf ;;
   *) echo "test.sh: unknown board $board" >&2; exit 2 ;;
 esac
 
