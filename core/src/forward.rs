@@ -114,14 +114,46 @@ impl<'b, N: Numerics> Tokens<'b, N> {
     /// Stores `src` as token `t` (of width `src.len()`) at the row's own scale.
     #[inline(always)]
     fn store(&mut self, t: usize, src: &[f32]) {
-        let dim = src.len();
-        let scale = N::row_scale(src);
-        if let Some(slot) = self.scales.get_mut(t) {
-            *slot = scale;
+        self.store_rows(|_| t, src, src.len());
+    }
+
+    /// Stores each `dim`-wide row `r` of `rows` as token `token(r)`, each at
+    /// its own scale: [`Tokens::store`]'s operations, in phases over the rows
+    /// (all scales, then all conversions) so that the rows' reductions overlap.
+    #[inline(always)]
+    fn store_rows(&mut self, token: impl Fn(usize) -> usize, rows: &[f32], dim: usize) {
+        let dim = dim.max(1);
+        for chunk in 0..rows.len().div_ceil(TILE_ROWS * dim) {
+            let tile = &rows[chunk * TILE_ROWS * dim..];
+            let tile = &tile[..tile.len().min(TILE_ROWS * dim)];
+            let mut inv = [0.0f32; TILE_ROWS];
+            for (r, (src, inv)) in tile.chunks_exact(dim).zip(&mut inv).enumerate() {
+                let scale = N::row_scale(src);
+                if let Some(slot) = self.scales.get_mut(token(chunk * TILE_ROWS + r)) {
+                    *slot = scale;
+                }
+                *inv = 1.0 / scale;
+            }
+            for (r, (src, inv)) in tile.chunks_exact(dim).zip(inv).enumerate() {
+                let t = token(chunk * TILE_ROWS + r);
+                for (a, v) in self.acts[t * dim..][..dim].iter_mut().zip(src) {
+                    *a = N::store(*v, inv);
+                }
+            }
         }
-        let inv = 1.0 / scale;
-        for (a, v) in self.acts[t * dim..][..dim].iter_mut().zip(src) {
-            *a = N::store(*v, inv);
+    }
+
+    /// `rows[r] = token(r) + (rows[r] + bias)`, element-wise: a residual
+    /// update of the `dim`-wide rows of a layer's output.
+    #[inline(always)]
+    fn add_residual(&self, token: impl Fn(usize) -> usize, rows: &mut [f32], bias: &[f32]) {
+        let dim = bias.len().max(1);
+        for (r, row) in rows.chunks_exact_mut(dim).enumerate() {
+            let t = token(r);
+            let scale = self.scale(t);
+            for ((o, a), b) in row.iter_mut().zip(&self.acts[t * dim..][..dim]).zip(bias) {
+                *o = N::load(*a, scale) + (*o + b);
+            }
         }
     }
 
@@ -182,15 +214,30 @@ fn sum_by(len: usize, f: impl Fn(usize) -> f32) -> f32 {
     total
 }
 
-/// LayerNorm of `x` in place (biased variance, as PyTorch).
+/// LayerNorm of each `dim`-wide row of `rows` in place (biased variance, as
+/// PyTorch). Each row's operations are those of a plain one-row LayerNorm,
+/// done in phases over [`TILE_ROWS`] rows at a time (all means, all
+/// variances, then the normalisation), so that the rows' reductions and
+/// divisions overlap instead of each waiting on the previous row's.
 #[inline(always)]
-fn layer_norm(x: &mut [f32], norm: &Norm<'_>, eps: f32) {
-    let n = x.len() as f32;
-    let mean = sum_by(x.len(), |i| x[i]) / n;
-    let var = sum_by(x.len(), |i| (x[i] - mean) * (x[i] - mean)) / n;
-    let inv = 1.0 / libm::sqrtf(var + eps);
-    for ((v, g), b) in x.iter_mut().zip(norm.gain).zip(norm.bias) {
-        *v = (*v - mean) * inv * g + b;
+fn layer_norm_rows(rows: &mut [f32], dim: usize, norm: &Norm<'_>, eps: f32) {
+    let n = dim as f32;
+    let dim = dim.max(1);
+    for tile in rows.chunks_mut(TILE_ROWS * dim) {
+        let mut mean = [0.0f32; TILE_ROWS];
+        let mut inv = [0.0f32; TILE_ROWS];
+        for (x, mean) in tile.chunks_exact(dim).zip(&mut mean) {
+            *mean = sum_by(dim, |i| x[i]) / n;
+        }
+        for ((x, mean), inv) in tile.chunks_exact(dim).zip(mean).zip(&mut inv) {
+            let var = sum_by(dim, |i| (x[i] - mean) * (x[i] - mean)) / n;
+            *inv = 1.0 / libm::sqrtf(var + eps);
+        }
+        for ((x, mean), inv) in tile.chunks_exact_mut(dim).zip(mean).zip(inv) {
+            for ((v, g), b) in x.iter_mut().zip(norm.gain).zip(norm.bias) {
+                *v = (*v - mean) * inv * g + b;
+            }
+        }
     }
 }
 
@@ -202,12 +249,27 @@ fn kernel_row<N: Numerics>(src: &[f32], inv_scale: f32, dst: &mut [N::KernelIn])
     }
 }
 
-/// Converts a row to kernel input at its own scale ([`Numerics::row_scale`]), returned.
+/// Converts the `dim`-wide rows of `src` to kernel input, each at its own
+/// scale ([`Numerics::row_scale`], written to `scales`): all scales first,
+/// then the conversions, so that the rows' reductions overlap.
 #[inline(always)]
-fn kernel_row_scaled<N: Numerics>(src: &[f32], dst: &mut [N::KernelIn]) -> f32 {
-    let scale = N::row_scale(src);
-    kernel_row::<N>(src, 1.0 / scale, dst);
-    scale
+fn kernel_rows_scaled<N: Numerics>(
+    src: &[f32],
+    dim: usize,
+    dst: &mut [N::KernelIn],
+    scales: &mut [f32],
+) {
+    let dim = dim.max(1);
+    for (row, scale) in src.chunks_exact(dim).zip(scales.iter_mut()) {
+        *scale = N::row_scale(row);
+    }
+    for ((row, d), scale) in src
+        .chunks_exact(dim)
+        .zip(dst.chunks_exact_mut(dim))
+        .zip(scales.iter())
+    {
+        kernel_row::<N>(row, 1.0 / scale, d);
+    }
 }
 
 #[inline(always)]
@@ -341,44 +403,24 @@ fn window_head<N: Numerics>(
     for x in q.iter_mut() {
         *x *= q_scale;
     }
-    for t1 in 0..n {
-        let (i1, j1) = (t1 / WINDOW, t1 % WINDOW);
-        let mut acc = [0.0f32; WINDOW_TOKENS];
-        for (d, &qd) in q[t1 * hd..][..hd].iter().enumerate() {
-            for (a, kv) in acc.iter_mut().zip(&kt[d * n..][..n]) {
-                *a += qd * kv;
-            }
-        }
-        let logits = &mut scores[t1 * n..][..n];
-        let mut max = f32::NEG_INFINITY;
-        for (t2, logit) in logits.iter_mut().enumerate() {
-            let (i2, j2) = (t2 / WINDOW, t2 % WINDOW);
-            let rel = (i1 + WINDOW - 1 - i2) * (2 * WINDOW - 1) + (j1 + WINDOW - 1 - j2);
-            *logit = acc[t2] + blk.relative_bias[rel * heads + h];
-            if region[t1] != region[t2] {
-                *logit += MASKED;
-            }
-            max = max.max(*logit);
-        }
-        for l in logits.iter_mut() {
-            *l = exp(*l - max);
-        }
-        let inv_sum = 1.0 / sum_by(n, |i| logits[i]);
-        for l in logits.iter_mut() {
-            *l *= inv_sum;
-        }
+    let mut t1 = 0;
+    while t1 < n {
+        t1 += match n - t1 {
+            QK_ROWS.. => scores_block::<QK_ROWS>(blk, h, heads, hd, region, q, kt, scores, t1),
+            _ => scores_block::<1>(blk, h, heads, hd, region, q, kt, scores, t1),
+        };
     }
     // out = P v into q's space, blocks of rows by columns.
     let p = &scores[..n * n];
     let mut t = 0;
     while t < n {
-        let rows = 4.min(n - t);
+        let rows = PV_ROWS.min(n - t);
         let mut j = 0;
         while j < hd {
             j += match (rows, hd - j) {
-                (4, 16..) => pv_block::<4, 16>(p, v, q, t, j, hd),
-                (4, 8..) => pv_block::<4, 8>(p, v, q, t, j, hd),
-                (4, _) => pv_block::<4, 1>(p, v, q, t, j, hd),
+                (PV_ROWS, 16..) => pv_block::<PV_ROWS, 16>(p, v, q, t, j, hd),
+                (PV_ROWS, 8..) => pv_block::<PV_ROWS, 8>(p, v, q, t, j, hd),
+                (PV_ROWS, _) => pv_block::<PV_ROWS, 1>(p, v, q, t, j, hd),
                 (_, 16..) => pv_block::<1, 16>(p, v, q, t, j, hd),
                 (_, 8..) => pv_block::<1, 8>(p, v, q, t, j, hd),
                 _ => pv_block::<1, 1>(p, v, q, t, j, hd),
@@ -393,6 +435,68 @@ fn window_head<N: Numerics>(
         }
         t += rows;
     }
+}
+
+/// Query rows per block of [`scores_block`].
+const QK_ROWS: usize = 4;
+/// Rows per block of [`pv_block`].
+const PV_ROWS: usize = 4;
+
+/// Softmax rows `t1..t1 + R` of a head's scores (`q` is `49 x hd`, `kt` is
+/// `hd x 49`) into `scores` (`49 x 49`); returns `R`. Each score is the
+/// sequential sum over `hd`, each row's softmax the same operations as for
+/// a single row; the block only interleaves the rows' independent work.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn scores_block<const R: usize>(
+    blk: &Block<'_, impl Copy>,
+    h: usize,
+    heads: usize,
+    hd: usize,
+    region: &[u8; WINDOW_TOKENS],
+    q: &[f32],
+    kt: &[f32],
+    scores: &mut [f32],
+    t1: usize,
+) -> usize {
+    let n = WINDOW_TOKENS;
+    let mut acc = [[0.0f32; WINDOW_TOKENS]; R];
+    for d in 0..hd {
+        let kr = &kt[d * n..][..n];
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let qd = q[(t1 + r) * hd + d];
+            for (a, kv) in acc.iter_mut().zip(kr) {
+                *a += qd * kv;
+            }
+        }
+    }
+    let mut max = [f32::NEG_INFINITY; R];
+    for (r, (acc, max)) in acc.iter_mut().zip(&mut max).enumerate() {
+        let t1 = t1 + r;
+        let (i1, j1) = (t1 / WINDOW, t1 % WINDOW);
+        for (t2, logit) in acc.iter_mut().enumerate() {
+            let (i2, j2) = (t2 / WINDOW, t2 % WINDOW);
+            let rel = (i1 + WINDOW - 1 - i2) * (2 * WINDOW - 1) + (j1 + WINDOW - 1 - j2);
+            *logit += blk.relative_bias[rel * heads + h];
+            if region[t1] != region[t2] {
+                *logit += MASKED;
+            }
+            *max = max.max(*logit);
+        }
+    }
+    let mut inv_sum = [0.0f32; R];
+    for ((acc, max), inv_sum) in acc.iter_mut().zip(max).zip(&mut inv_sum) {
+        for l in acc.iter_mut() {
+            *l = exp(*l - max);
+        }
+        *inv_sum = 1.0 / sum_by(n, |i| acc[i]);
+    }
+    for (r, (acc, inv_sum)) in acc.iter().zip(inv_sum).enumerate() {
+        for (l, a) in scores[(t1 + r) * n..][..n].iter_mut().zip(acc) {
+            *l = a * inv_sum;
+        }
+    }
+    R
 }
 
 /// Rows `t..t + R`, columns `j..j + L` of `P v` (`p` is `49 x 49`, `v` is
@@ -444,12 +548,24 @@ fn attention<N: Numerics, O: Observer>(
         for wc in 0..windows {
             let (token, region) = window_tokens(wr, wc, side, shifted);
             let mut in_scales = [0.0f32; WINDOW_TOKENS];
-            for t in 0..n {
-                let row = &mut bufs.row[..dim];
-                x.load(token[t], row);
-                layer_norm(row, &blk.norm1, ctx.eps);
-                ctx.obs.observe(pt(BlockSite::Norm1), token[t], row);
-                in_scales[t] = kernel_row_scaled::<N>(row, &mut bufs.window_in[t * dim..][..dim]);
+            let mut start = 0;
+            while start < n {
+                let m = TILE_ROWS.min(n - start);
+                let rows = &mut bufs.tile_out[..m * dim];
+                for (r, row) in rows.chunks_exact_mut(dim).enumerate() {
+                    x.load(token[start + r], row);
+                }
+                layer_norm_rows(rows, dim, &blk.norm1, ctx.eps);
+                for (r, row) in rows.chunks_exact(dim).enumerate() {
+                    ctx.obs.observe(pt(BlockSite::Norm1), token[start + r], row);
+                }
+                kernel_rows_scaled::<N>(
+                    rows,
+                    dim,
+                    &mut bufs.window_in[start * dim..(start + m) * dim],
+                    &mut in_scales[start..start + m],
+                );
+                start += m;
             }
             for h in 0..heads {
                 for part in 0..3 {
@@ -516,20 +632,12 @@ fn attention<N: Numerics, O: Observer>(
                     out,
                     false,
                 );
-                for r in 0..m {
-                    let t = token[start + r];
-                    let row = &mut bufs.row[..dim];
-                    x.load(t, row);
-                    for ((v, o), b) in row
-                        .iter_mut()
-                        .zip(&out[r * dim..][..dim])
-                        .zip(blk.proj.bias)
-                    {
-                        *v += o + b;
-                    }
-                    ctx.obs.observe(pt(BlockSite::Residual), t, row);
-                    x.store(t, row);
+                x.add_residual(|r| token[start + r], out, blk.proj.bias);
+                for (r, row) in out.chunks_exact(dim).enumerate() {
+                    ctx.obs
+                        .observe(pt(BlockSite::Residual), token[start + r], row);
                 }
+                x.store_rows(|r| token[start + r], out, dim);
                 start += m;
             }
         }
@@ -552,13 +660,20 @@ fn mlp<N: Numerics, O: Observer>(
     while start < tokens {
         let m = TILE_ROWS.min(tokens - start);
         let mut row_scales = [0.0f32; TILE_ROWS];
-        for r in 0..m {
-            let row = &mut bufs.row[..dim];
+        let rows = &mut bufs.tile_out[..m * dim];
+        for (r, row) in rows.chunks_exact_mut(dim).enumerate() {
             x.load(start + r, row);
-            layer_norm(row, &blk.norm2, ctx.eps);
-            ctx.obs.observe(pt(BlockSite::Norm2), start + r, row);
-            row_scales[r] = kernel_row_scaled::<N>(row, &mut bufs.tile_in[r * dim..][..dim]);
         }
+        layer_norm_rows(rows, dim, &blk.norm2, ctx.eps);
+        for (r, row) in rows.chunks_exact(dim).enumerate() {
+            ctx.obs.observe(pt(BlockSite::Norm2), start + r, row);
+        }
+        kernel_rows_scaled::<N>(
+            rows,
+            dim,
+            &mut bufs.tile_in[..m * dim],
+            &mut row_scales[..m],
+        );
         let h = &mut bufs.tile_out[..m * hidden];
         N::gemm(
             ctx.kernels,
@@ -569,14 +684,18 @@ fn mlp<N: Numerics, O: Observer>(
             h,
             false,
         );
-        for r in 0..m {
-            let hr = &mut h[r * hidden..][..hidden];
+        for (r, hr) in h.chunks_exact_mut(hidden).enumerate() {
             for (v, b) in hr.iter_mut().zip(blk.fc1.bias) {
                 *v = (*v + b).max(0.0);
             }
             ctx.obs.observe(pt(BlockSite::Hidden), start + r, hr);
-            row_scales[r] = kernel_row_scaled::<N>(hr, &mut bufs.tile_in[r * hidden..][..hidden]);
         }
+        kernel_rows_scaled::<N>(
+            h,
+            hidden,
+            &mut bufs.tile_in[..m * hidden],
+            &mut row_scales[..m],
+        );
         let out = &mut bufs.tile_out[..m * dim];
         N::gemm(
             ctx.kernels,
@@ -587,15 +706,11 @@ fn mlp<N: Numerics, O: Observer>(
             out,
             false,
         );
-        for r in 0..m {
-            let row = &mut bufs.row[..dim];
-            x.load(start + r, row);
-            for ((v, o), b) in row.iter_mut().zip(&out[r * dim..][..dim]).zip(blk.fc2.bias) {
-                *v += o + b;
-            }
+        x.add_residual(|r| start + r, out, blk.fc2.bias);
+        for (r, row) in out.chunks_exact(dim).enumerate() {
             ctx.obs.observe(pt(BlockSite::Output), start + r, row);
-            x.store(start + r, row);
         }
+        x.store_rows(|r| start + r, out, dim);
         start += m;
     }
 }
@@ -637,10 +752,10 @@ fn merge<N: Numerics, O: Observer>(
     while start < tokens {
         let m = TILE_ROWS.min(tokens - start);
         let mut row_scales = [0.0f32; TILE_ROWS];
-        for r in 0..m {
+        let rows = &mut bufs.tile_out[..m * k];
+        for (r, row) in rows.chunks_exact_mut(k).enumerate() {
             let o = start + r;
             let (orow, ocol) = (o / out_side, o % out_side);
-            let row = &mut bufs.row[..k];
             // x0 = (0,0), x1 = (1,0), x2 = (0,1), x3 = (1,1) in (row, col) order.
             for (q, (dr, dc)) in [(0, 0), (1, 0), (0, 1), (1, 1)].into_iter().enumerate() {
                 x.load(
@@ -648,10 +763,12 @@ fn merge<N: Numerics, O: Observer>(
                     &mut row[q * dim..][..dim],
                 );
             }
-            layer_norm(row, &mg.norm, ctx.eps);
-            ctx.obs.observe(Point::MergeNorm(s), o, row);
-            row_scales[r] = kernel_row_scaled::<N>(row, &mut bufs.tile_in[r * k..][..k]);
         }
+        layer_norm_rows(rows, k, &mg.norm, ctx.eps);
+        for (r, row) in rows.chunks_exact(k).enumerate() {
+            ctx.obs.observe(Point::MergeNorm(s), start + r, row);
+        }
+        kernel_rows_scaled::<N>(rows, k, &mut bufs.tile_in[..m * k], &mut row_scales[..m]);
         let out = &mut bufs.tile_out[..m * n];
         N::gemm(
             ctx.kernels,
@@ -662,11 +779,10 @@ fn merge<N: Numerics, O: Observer>(
             out,
             false,
         );
-        for r in 0..m {
-            let row = &out[r * n..][..n];
+        for (r, row) in out.chunks_exact(n).enumerate() {
             ctx.obs.observe(Point::Downsample(s), start + r, row);
-            dst.store(start + r, row);
         }
+        dst.store_rows(|r| start + r, out, n);
         start += m;
     }
 }
@@ -703,16 +819,12 @@ fn expand<N: Numerics, O: Observer>(
             out,
             false,
         );
-        for r in 0..m {
-            for q in 0..4 {
-                let o = 4 * (start + r) + q;
-                let row = &mut bufs.row[..half];
-                row.copy_from_slice(&out[r * n + q * half..][..half]);
-                layer_norm(row, &ex.norm, ctx.eps);
-                ctx.obs.observe(Point::Expand(i), o, row);
-                x.store(o, row);
-            }
+        // Each output row holds its token's 4 new tokens, in order.
+        layer_norm_rows(out, half, &ex.norm, ctx.eps);
+        for (q, row) in out.chunks_exact(half).enumerate() {
+            ctx.obs.observe(Point::Expand(i), 4 * start + q, row);
         }
+        x.store_rows(|q| 4 * start + q, out, half);
         end = start;
     }
 }
@@ -740,32 +852,23 @@ fn concat<N: Numerics, O: Observer>(
         let m = TILE_ROWS.min(tokens - start);
         let mut scales = [0.0f32; TILE_ROWS];
         let out = &mut bufs.tile_out[..m * dim];
-        x.to_kernel(start, dim, &mut bufs.tile_in[..m * dim], &mut scales[..m]);
-        N::gemm(
-            ctx.kernels,
-            &bufs.tile_in[..m * dim],
-            &scales[..m],
-            m,
-            &w_x,
-            out,
-            false,
-        );
-        skip.to_kernel(start, dim, &mut bufs.tile_in[..m * dim], &mut scales[..m]);
-        N::gemm(
-            ctx.kernels,
-            &bufs.tile_in[..m * dim],
-            &scales[..m],
-            m,
-            &w_skip,
-            out,
-            true,
-        );
-        add_bias(out, lin.bias);
-        for r in 0..m {
-            let row = &out[r * dim..][..dim];
-            ctx.obs.observe(Point::ConcatLinear(i), start + r, row);
-            x.store(start + r, row);
+        for (src, w, accumulate) in [(&*x, &w_x, false), (skip, &w_skip, true)] {
+            src.to_kernel(start, dim, &mut bufs.tile_in[..m * dim], &mut scales[..m]);
+            N::gemm(
+                ctx.kernels,
+                &bufs.tile_in[..m * dim],
+                &scales[..m],
+                m,
+                w,
+                out,
+                accumulate,
+            );
         }
+        add_bias(out, lin.bias);
+        for (r, row) in out.chunks_exact(dim).enumerate() {
+            ctx.obs.observe(Point::ConcatLinear(i), start + r, row);
+        }
+        x.store_rows(|r| start + r, out, dim);
         start += m;
     }
 }
@@ -782,7 +885,7 @@ fn norm_tokens<N: Numerics, O: Observer>(
 ) {
     for t in 0..tokens {
         x.load(t, row);
-        layer_norm(row, norm, ctx.eps);
+        layer_norm_rows(row, row.len(), norm, ctx.eps);
         ctx.obs.observe(point, t, row);
         x.store(t, row);
     }
@@ -870,21 +973,19 @@ fn patch_embed<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
 ) {
     let l = &plan.layer;
-    let [input, s0, s0_scales, row, tile_in, tile_out] = carve(
+    let [input, s0, s0_scales, tile_in, tile_out] = carve(
         arena,
         [
             plan.input,
             plan.skips[0],
             plan.skip_scales[0],
-            l.row,
             l.tile_in,
             l.tile_out,
         ],
     );
     let input: &[N::Act] = typed(input);
     let mut s0 = Tokens::<N>::new(s0, s0_scales);
-    let (row, tile_in, tile_out): (&mut [f32], &mut [N::KernelIn], &mut [f32]) =
-        (typed(row), typed(tile_in), typed(tile_out));
+    let (tile_in, tile_out): (&mut [N::KernelIn], &mut [f32]) = (typed(tile_in), typed(tile_out));
     let c = cfg.embed_dim as usize;
     let k = cfg.input_channels() * PATCH_SIZE * PATCH_SIZE;
     let in_scales = [ctx.scales.scale(Point::Input); TILE_ROWS];
@@ -920,13 +1021,11 @@ fn patch_embed<N: Numerics, O: Observer>(
             false,
         );
         add_bias(out, net.patch_embed.bias);
-        for r in 0..m {
-            let row = &mut row[..c];
-            row.copy_from_slice(&out[r * c..][..c]);
-            layer_norm(row, &net.patch_norm, ctx.eps);
+        layer_norm_rows(out, c, &net.patch_norm, ctx.eps);
+        for (r, row) in out.chunks_exact(c).enumerate() {
             ctx.obs.observe(Point::PatchEmbed, start + r, row);
-            s0.store(start + r, row);
         }
+        s0.store_rows(|r| start + r, out, c);
         start += m;
     }
 }
@@ -1111,20 +1210,67 @@ impl FoldedHeads {
         f
     }
 
-    /// The four head outputs of one pixel's pre-norm features `x`.
+    /// The four head outputs of each pixel's pre-norm features, the
+    /// `c`-wide rows of `x` (at most [`TILE_ROWS`]), into `out`: per pixel
+    /// `inv_std * (x . w_j - mean * sum(w_j)) + offset_j`, in phases over the
+    /// pixels (all means, all deviations, then the products) so that the
+    /// pixels' reductions overlap.
     #[inline(always)]
-    fn apply(&self, x: &[f32], eps: f32) -> [f32; 4] {
-        let c = self.c;
+    fn apply_rows(&self, x: &[f32], eps: f32, out: &mut [[f32; 4]; TILE_ROWS]) {
+        let c = self.c.max(1);
         let n = c as f32;
-        let mean = sum_by(c, |i| x[i]) / n;
-        let var = sum_by(c, |i| (x[i] - mean) * (x[i] - mean)) / n;
-        let inv_std = 1.0 / libm::sqrtf(var + eps);
-        core::array::from_fn(|j| {
-            let w = &self.weights[j][..c];
-            inv_std * (dot(x, w) - mean * self.weight_sums[j]) + self.offsets[j]
-        })
+        let mut mean = [0.0f32; TILE_ROWS];
+        let mut inv_std = [0.0f32; TILE_ROWS];
+        for (x, mean) in x.chunks_exact(c).zip(&mut mean) {
+            *mean = sum_by(c, |i| x[i]) / n;
+        }
+        for ((x, mean), inv_std) in x.chunks_exact(c).zip(mean).zip(&mut inv_std) {
+            let var = sum_by(c, |i| (x[i] - mean) * (x[i] - mean)) / n;
+            *inv_std = 1.0 / libm::sqrtf(var + eps);
+        }
+        for (((x, mean), inv_std), out) in x.chunks_exact(c).zip(mean).zip(inv_std).zip(out) {
+            let dots = self.dots(x);
+            for (j, o) in out.iter_mut().enumerate() {
+                *o = inv_std * (dots[j] - mean * self.weight_sums[j]) + self.offsets[j];
+            }
+        }
+    }
+
+    /// `x . w_j` for the four heads, each summed as [`dot`] sums (lanes of
+    /// [`sum_by`], then the tail), in one pass over `x`.
+    #[inline(always)]
+    fn dots(&self, x: &[f32]) -> [f32; 4] {
+        let c = self.c.min(x.len());
+        let full = c - c % LANES;
+        let mut acc = [[0.0f32; LANES]; 4];
+        let mut base = 0;
+        while base < full {
+            let xs = &x[base..base + LANES];
+            for (acc, w) in acc.iter_mut().zip(&self.weights) {
+                let ws = &w[base..base + LANES];
+                for l in 0..LANES {
+                    acc[l] += xs[l] * ws[l];
+                }
+            }
+            base += LANES;
+        }
+        let mut out = [0.0f32; 4];
+        for ((o, acc), w) in out.iter_mut().zip(acc).zip(&self.weights) {
+            let mut total = acc.iter().sum::<f32>();
+            for i in full..c {
+                total += x[i] * w[i];
+            }
+            *o = total;
+        }
+        out
     }
 }
+
+/// Tokens per group in [`heads`]: each group's expand runs as 16 products of
+/// `HEAD_GROUP` rows (one per output sub-pixel), so that each packs its
+/// weights once for many rows. Its outputs and kernel inputs fill the head
+/// tile (`TILE_ROWS * 16 * C` f32), as `TILE_ROWS` tokens' full expand did.
+const HEAD_GROUP: usize = 8 * TILE_ROWS;
 
 /// The decoder's `norm_up`, the final x4 expand, its LayerNorm and the four
 /// heads, fused per token, writing the quality, angle and width planes.
@@ -1137,7 +1283,7 @@ fn heads<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
 ) {
     let h = &plan.head;
-    let [x, xs, quality, angle, width, row, tile_in, tile_out] = carve(
+    let [x, xs, quality, angle, width, tile_out] = carve(
         arena,
         [
             plan.x,
@@ -1145,8 +1291,6 @@ fn heads<N: Numerics, O: Observer>(
             plan.quality,
             plan.angle,
             plan.width,
-            h.row,
-            h.tile_in,
             h.tile_out,
         ],
     );
@@ -1154,45 +1298,61 @@ fn heads<N: Numerics, O: Observer>(
     let quality: &mut [N::Quality] = typed(quality);
     let angle: &mut [N::Angle] = typed(angle);
     let width: &mut [N::Width] = typed(width);
-    let (row, tile_in, tile_out): (&mut [f32], &mut [N::KernelIn], &mut [f32]) =
-        (typed(row), typed(tile_in), typed(tile_out));
     let c = cfg.embed_dim as usize;
-    let n = 16 * c;
+    // The head tile holds a group's outputs (f32), then its kernel input.
+    let (out, tile_in) = tile_out.split_at_mut(HEAD_GROUP * c * 4);
+    let (out, tile_in): (&mut [f32], &mut [N::KernelIn]) = (typed(out), typed(tile_in));
     let map = ctx.scales.maps();
     let folded = FoldedHeads::new(&net.up.norm, net.heads, c);
     let tokens = GRID * GRID;
     let mut start = 0;
     while start < tokens {
-        let m = TILE_ROWS.min(tokens - start);
-        let mut row_scales = [0.0f32; TILE_ROWS];
-        for r in 0..m {
-            let row = &mut row[..c];
-            x.load(start + r, row);
-            layer_norm(row, &net.norm_up, ctx.eps);
-            ctx.obs.observe(Point::NormUp, start + r, row);
-            row_scales[r] = kernel_row_scaled::<N>(row, &mut tile_in[r * c..][..c]);
+        let m = HEAD_GROUP.min(tokens - start);
+        let mut row_scales = [0.0f32; HEAD_GROUP];
+        let mut r0 = 0;
+        while r0 < m {
+            let mt = TILE_ROWS.min(m - r0);
+            let rows = &mut out[..mt * c];
+            for (r, row) in rows.chunks_exact_mut(c).enumerate() {
+                x.load(start + r0 + r, row);
+            }
+            layer_norm_rows(rows, c, &net.norm_up, ctx.eps);
+            for (r, row) in rows.chunks_exact(c).enumerate() {
+                ctx.obs.observe(Point::NormUp, start + r0 + r, row);
+            }
+            kernel_rows_scaled::<N>(
+                rows,
+                c,
+                &mut tile_in[r0 * c..(r0 + mt) * c],
+                &mut row_scales[r0..r0 + mt],
+            );
+            r0 += mt;
         }
-        let out = &mut tile_out[..m * n];
-        N::gemm(
-            ctx.kernels,
-            &tile_in[..m * c],
-            &row_scales[..m],
-            m,
-            &net.up.expand,
-            out,
-            false,
-        );
-        for r in 0..m {
-            for q in 0..16 {
-                let p = 16 * (start + r) + q;
-                let v = folded.apply(&out[r * n + q * c..][..c], ctx.eps);
-                for (j, value) in v.iter().enumerate() {
-                    ctx.obs
-                        .observe(Point::Head(j as u8), p, core::slice::from_ref(value));
+        for q in 0..16 {
+            let out = &mut out[..m * c];
+            N::gemm(
+                ctx.kernels,
+                &tile_in[..m * c],
+                &row_scales[..m],
+                m,
+                &net.up.expand.row_block(q * c, (q + 1) * c),
+                out,
+                false,
+            );
+            for (t, tile) in out.chunks(TILE_ROWS * c).enumerate() {
+                let mut v = [[0.0f32; 4]; TILE_ROWS];
+                folded.apply_rows(tile, ctx.eps, &mut v);
+                for (r, v) in v.iter().take(tile.len() / c).enumerate() {
+                    let p = 16 * (start + t * TILE_ROWS + r) + q;
+                    for (j, value) in v.iter().enumerate() {
+                        ctx.obs
+                            .observe(Point::Head(j as u8), p, core::slice::from_ref(value));
+                    }
+                    quality[p] = MapElem::encode(v[0], map.quality);
+                    angle[p] =
+                        MapElem::encode(crate::postprocess::pixel_angle(v[1], v[2]), map.angle);
+                    width[p] = MapElem::encode(v[3], map.width);
                 }
-                quality[p] = MapElem::encode(v[0], map.quality);
-                angle[p] = MapElem::encode(crate::postprocess::pixel_angle(v[1], v[2]), map.angle);
-                width[p] = MapElem::encode(v[3], map.width);
             }
         }
         start += m;
