@@ -36,6 +36,9 @@ RECIPES = {
     # runs only the reference layout).
     "c24s-cornell": ["--embed", "24", "--steps", "1500", "--bf16", "--input-scale", "10",
                      "--shuffle", "--eval-every", "250"],
+    # c24s-cornell without the rotation augmentation (under it the cos/sin heads stay at 0).
+    "c24s-norot-cornell": ["--embed", "24", "--steps", "3000", "--bf16", "--input-scale", "10",
+                           "--shuffle", "--no-rotate", "--eval-every", "250"],
     # Input x10 alone, in the reference layout (runs in the engine).
     "c24x10-cornell": ["--embed", "24", "--steps", "1500", "--bf16", "--input-scale", "10",
                        "--eval-every", "250"],
