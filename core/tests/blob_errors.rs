@@ -279,6 +279,22 @@ fn helper_encodes_as_the_crate_writer_and_loads() {
     }
 }
 
+/// Without the `float` feature (the firmware's int8-only build) f32 and fp16 blobs
+/// are refused with their own error; with it every precision loads. `.ci/run` runs
+/// this test both ways.
+#[test]
+fn int8_only_builds_refuse_float_blobs() {
+    for precision in [Precision::F32, Precision::F16, Precision::Int8] {
+        let bytes = Parts::new(TINY, precision).encode();
+        let loaded = load(&bytes);
+        if cfg!(feature = "float") || precision == Precision::Int8 {
+            assert_eq!(loaded.unwrap().precision(), precision);
+        } else {
+            assert_eq!(loaded.err(), Some(BlobError::PrecisionNotBuilt(precision)));
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------
 // Container: length, magic, version, checksum, alignment, header
 // ---------------------------------------------------------------------------
