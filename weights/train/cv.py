@@ -42,6 +42,11 @@ RECIPES = {
     # Input x10 alone, in the reference layout (runs in the engine).
     "c24x10-cornell": ["--embed", "24", "--steps", "1500", "--bf16", "--input-scale", "10",
                        "--eval-every", "250"],
+    # c24s-norot-cornell with half of each batch from the 1905 simulated scenes of c24-mix
+    # (their objects lie at every yaw, so the angle heads see rotations in the data itself).
+    "c24s-norot-mix": ["--embed", "24", "--steps", "3000", "--bf16", "--input-scale", "10",
+                       "--shuffle", "--no-rotate", "--sim-scenes", "2000", "--sim-fraction",
+                       "0.5"],
     "c48-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
 }
