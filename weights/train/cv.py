@@ -47,6 +47,11 @@ RECIPES = {
     "c24s-norot-mix": ["--embed", "24", "--steps", "3000", "--bf16", "--input-scale", "10",
                        "--shuffle", "--no-rotate", "--sim-scenes", "2000", "--sim-fraction",
                        "0.5"],
+    # c24s-norot-mix with cos, sin and width scored against the best-matching rectangle
+    # where rectangles overlap (train.best_label_loss).
+    "c24s-norot-mix-best": ["--embed", "24", "--steps", "3000", "--bf16", "--input-scale",
+                            "10", "--shuffle", "--no-rotate", "--sim-scenes", "2000",
+                            "--sim-fraction", "0.5", "--grasp-loss", "best"],
     "c48-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
 }

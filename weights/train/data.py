@@ -105,21 +105,31 @@ def compact_polygons(rects: np.ndarray) -> np.ndarray:
     )
 
 
-def targets(rects: np.ndarray) -> np.ndarray:
-    """(4, 224, 224) float32: quality, cos 2a, sin 2a, width/150 for rectangles in the view."""
-    maps = np.zeros((4, OUT, OUT), np.float32)
+def label_layers(rects: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each rectangle's own labels: (masks (N, 224, 224) bool, the middle third of each;
+    values (N, 3) float32, its cos 2a, sin 2a and width/150)."""
+    masks = np.zeros((len(rects), OUT, OUT), bool)
+    values = np.zeros((len(rects), 3), np.float32)
     if len(rects) == 0:
-        return maps
+        return masks, values
     _, angle, length, _ = rect_params(rects)
-    polys = compact_polygons(rects)
-    for poly, a, ln in zip(polys, angle, length):
+    for k, (poly, a, ln) in enumerate(zip(compact_polygons(rects), angle, length)):
         m = np.zeros((OUT, OUT), np.uint8)
         cv2.fillPoly(m, [np.round(poly[:, ::-1]).astype(np.int32)], 1)
-        sel = m.astype(bool)
+        masks[k] = m.astype(bool)
+        values[k] = (np.cos(2 * a), np.sin(2 * a), min(max(ln, 0.0), WIDTH_SCALE) / WIDTH_SCALE)
+    return masks, values
+
+
+def targets(rects: np.ndarray) -> np.ndarray:
+    """(4, 224, 224) float32: quality, cos 2a, sin 2a, width/150 for rectangles in the view.
+
+    Where rectangles overlap, the last one's values win (the authors' loader)."""
+    maps = np.zeros((4, OUT, OUT), np.float32)
+    masks, values = label_layers(rects)
+    for sel, v in zip(masks, values):
         maps[0][sel] = 1.0
-        maps[1][sel] = np.cos(2 * a)
-        maps[2][sel] = np.sin(2 * a)
-        maps[3][sel] = min(max(ln, 0.0), WIDTH_SCALE) / WIDTH_SCALE
+        maps[1:, sel] = v[:, None]
     return maps
 
 
@@ -140,6 +150,12 @@ class Augment:
 
 def view(sample: Sample, aug: Augment, rng: np.random.Generator):
     """(input (1, 224, 224) float32, targets (4, 224, 224) float32) of one random view."""
+    d, rects = view_rects(sample, aug, rng)
+    return d, targets(rects)
+
+
+def view_rects(sample: Sample, aug: Augment, rng: np.random.Generator):
+    """(input (1, 224, 224) float32, the rectangles inside the view (N, 4, 2) row/col)."""
     h, w = sample.depth.shape
     centre = sample.rects.reshape(-1, 2).mean(axis=0).astype(np.int64).astype(np.float64)
     if aug == Augment.none():
@@ -166,4 +182,4 @@ def view(sample: Sample, aug: Augment, rng: np.random.Generator):
     pts = pts @ m[:, :2].T + m[:, 2]
     rects = pts[:, ::-1].reshape(-1, 4, 2).astype(np.float32)
     inside = ((rects.mean(1) >= 0) & (rects.mean(1) < OUT)).all(1)
-    return d[None], targets(rects[inside])
+    return d[None], rects[inside]

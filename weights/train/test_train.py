@@ -9,6 +9,8 @@
   plane fitted to the view), so input and targets are warped alike.
 * `pyeval` (the Python scorer) agrees with `tfgrasp-quantize eval` on real checkpoints.
 * Folding `--input-scale` into the patch embedding gives the same network.
+* The best-matching-rectangle loss is the map loss where rectangles do not overlap, and
+  where they do it accepts either rectangle's angle but not their mean.
 * Locality: with the pixel-shuffle PatchExpand an output pixel depends mostly on the input
   around it; with the reference's plain-reshape PatchExpand (what the fixtures define) it
   depends on input about 150 pixels away, which is why networks of that layout learn an
@@ -27,6 +29,7 @@ import torch
 import data
 import model
 import pyeval
+import train
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SHARED = pathlib.Path(os.environ.get("TFGRASP_SHARED", ROOT / ".." / "shared"))
@@ -131,3 +134,55 @@ def test_folded_input_scale_is_the_same_function():
     with torch.no_grad():
         for a, b in zip(net(10 * x), folded(x)):
             assert torch.allclose(a, b, atol=1e-4), (a - b).abs().max()
+
+
+def _rect(centre, angle, length=60.0, jaw=30.0):
+    """Cornell corners (row, col) of a rectangle, first edge along the closing line."""
+    d = np.array([-np.sin(angle), np.cos(angle)]) * length / 2  # (row, col) along the line
+    n = np.array([np.cos(angle), np.sin(angle)]) * jaw / 2
+    c = np.array(centre, float)
+    return np.array([c - d - n, c + d - n, c + d + n, c - d + n], np.float32)
+
+
+def _heads(cos, sin, width, where=None):
+    """Network outputs: a random quality map, constant cos/sin/width (only on `where`)."""
+    torch.manual_seed(0)
+    q = torch.rand(1, 1, data.OUT, data.OUT)
+    on = torch.ones(1, 1, data.OUT, data.OUT) if where is None else where.float()[:, None]
+    return [q] + [v * on for v in (cos, sin, width)]
+
+
+def test_best_label_loss_is_map_loss_without_overlap():
+    rects = np.stack([_rect((60, 60), 0.3), _rect((160, 160), -1.0)])
+    pred = [p + 0.1 * torch.randn_like(p) for p in _heads(0.2, -0.4, 0.3)]
+    quality, masks, values = train.label_batch([rects])
+    assert masks.sum(1).max() == 1
+    tgt = torch.from_numpy(data.targets(rects))[None]
+    a = train.loss_fn(pred, tgt, 2.0)
+    b = train.best_label_loss(pred, quality, masks, values, 2.0)
+    assert torch.allclose(a, b, rtol=1e-5), (a, b)
+
+
+def test_best_label_loss_accepts_either_overlapping_angle_not_their_mean():
+    # A square grasped across either side: two rectangles on one centre, 90 degrees apart
+    # (cos 2a = +1 and -1), as the simulated boxes and Cornell's round objects have.
+    rects = np.stack([_rect((112, 112), 0.0), _rect((112, 112), np.pi / 2)])
+    quality, masks, values = train.label_batch([rects])
+    both = masks.all(1)
+    assert both.sum() > 100
+    width = float(values[0, 0, 2])
+
+    def angle_error(cos):
+        pred = _heads(cos, 0.0, width, both)
+        q = ((pred[0] - quality) ** 2 * (1 + 10 * quality)).mean()
+        return float(train.best_label_loss(pred, quality, masks, values) - q)
+
+    # On the overlap, cos 2a = +1 and cos 2a = -1 are each a perfect grasp ...
+    first, second, mean = angle_error(1.0), angle_error(-1.0), angle_error(0.0)
+    # ... and the mean of the two (cos 2a = 0: a diagonal grasp) is penalised more than
+    # either, although the last-rectangle-wins target would favour it over the first.
+    assert mean > first and mean > second, (first, second, mean)
+    tgt = torch.from_numpy(data.targets(rects))[None]
+    map_first = train.loss_fn(_heads(1.0, 0.0, width, both), tgt)
+    map_mean = train.loss_fn(_heads(0.0, 0.0, width, both), tgt)
+    assert map_mean < map_first

@@ -107,6 +107,41 @@ def loss_fn(pred, tgt, angle_weight: float = 1.0):
     return sum(k[i] * ((p - tgt[:, i : i + 1]) ** 2 * w).mean() for i, p in enumerate(pred))
 
 
+def best_label_loss(pred, quality, masks, values, angle_weight: float = 1.0):
+    """Like `loss_fn`, but where rectangles overlap a pixel's cos, sin and width are scored
+    against the one rectangle covering it that they match best.
+
+    `quality` (B, 1, H, W) is the quality target; `masks` (B, K, H, W) bool and `values`
+    (B, K, 3) the rectangles' own labels (`data.label_layers`, padded with empty masks).
+    Overlapping rectangles of different angles (a round object grasped along any
+    diameter, a box across either side) then no longer pull the angle towards their mean,
+    which is no grasp at all; with one rectangle per pixel this is `loss_fn`.
+    """
+    w_on = 11.0  # 1 + 10 x quality target on grasp pixels, as in loss_fn
+    k = torch.tensor((angle_weight, angle_weight, 1.0))
+    heads = torch.cat(pred[1:4], 1)  # (B, 3, H, W)
+    err = ((heads[:, None] - values[..., None, None]) ** 2 * k[:, None, None]).sum(2)
+    best = err.masked_fill(~masks, float("inf")).amin(1)  # (B, H, W)
+    on = masks.any(1)
+    off = ((heads**2) * k[:, None, None]).sum(1)
+    ang = torch.where(on, w_on * best.masked_fill(~on, 0.0), off).mean()
+    q = ((pred[0] - quality) ** 2 * (1 + 10 * quality)).mean()
+    return q + ang
+
+
+def label_batch(rects: list[np.ndarray]):
+    """(quality (B, 1, H, W), masks (B, K, H, W), values (B, K, 3)) of views' rectangles,
+    padded to the most rectangles K of any view with empty masks."""
+    layers = [data.label_layers(r) for r in rects]
+    k = max(1, max(len(m) for m, _ in layers))
+    masks = np.zeros((len(rects), k, data.OUT, data.OUT), bool)
+    values = np.zeros((len(rects), k, 3), np.float32)
+    for i, (m, v) in enumerate(layers):
+        masks[i, : len(m)], values[i, : len(v)] = m, v
+    quality = masks.any(1, keepdims=True).astype(np.float32)
+    return torch.from_numpy(quality), torch.from_numpy(masks), torch.from_numpy(values)
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", required=True, type=pathlib.Path)
@@ -136,6 +171,10 @@ def parser() -> argparse.ArgumentParser:
                    help="pixel-shuffle PatchExpand (not the reference layout; scored by pyeval)")
     p.add_argument("--angle-weight", type=float, default=1.0,
                    help="loss weight of the cos and sin maps")
+    p.add_argument("--grasp-loss", choices=("map", "best"), default="map",
+                   help="map: squared error against the rasterised target maps (the last "
+                   "rectangle wins where they overlap); best: against the best-matching "
+                   "overlapping rectangle (best_label_loss)")
     p.add_argument("--fit-images", type=int, default=16,
                    help="training images scored at each evaluation (training-set fit)")
     p.add_argument("--bf16", action="store_true",
@@ -148,7 +187,7 @@ def parser() -> argparse.ArgumentParser:
 
 RESUME_KEYS = ("embed", "fold", "sim_scenes", "sim_seed", "sim_fraction", "steps", "batch",
                "lr", "min_lr_ratio", "warmup", "weight_decay", "zoom", "shift", "noise", "seed",
-               "bf16", "input_scale", "shuffle", "angle_weight", "no_rotate")
+               "bf16", "input_scale", "shuffle", "angle_weight", "no_rotate", "grasp_loss")
 
 
 def run(args) -> dict:
@@ -176,7 +215,7 @@ def run(args) -> dict:
     if last.exists():
         ck = torch.load(last, map_location="cpu", weights_only=False)
         for k, default in (("input_scale", 1.0), ("shuffle", False), ("angle_weight", 1.0),
-                           ("no_rotate", False)):
+                           ("no_rotate", False), ("grasp_loss", "map")):
             ck["config"].setdefault(k, default)  # written before these options existed
         if ck["config"] != config:
             diff = {k: (ck["config"].get(k), v) for k, v in config.items() if ck["config"].get(k) != v}
@@ -225,14 +264,19 @@ def run(args) -> dict:
         n_sim = int(rng.binomial(args.batch, args.sim_fraction)) if sim else 0
         picks = [sim[i] for i in rng.integers(0, len(sim), n_sim)] if n_sim else []
         picks += [cornell[i] for i in rng.integers(0, len(cornell), args.batch - n_sim)]
-        views = [data.view(s, aug, rng) for s in picks]
+        views = [data.view_rects(s, aug, rng) for s in picks]
         x = torch.from_numpy(np.stack([v[0] for v in views])) * args.input_scale
-        y = torch.from_numpy(np.stack([v[1] for v in views]))
         for g in opt.param_groups:
             g["lr"] = lr_at(step, args)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
             pred = net(x)
-        loss = loss_fn([p.float() for p in pred], y, args.angle_weight)
+        pred = [p.float() for p in pred]
+        if args.grasp_loss == "best":
+            quality, masks, values = label_batch([v[1] for v in views])
+            loss = best_label_loss(pred, quality, masks, values, args.angle_weight)
+        else:
+            y = torch.from_numpy(np.stack([data.targets(v[1]) for v in views]))
+            loss = loss_fn(pred, y, args.angle_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
