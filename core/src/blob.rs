@@ -5,10 +5,16 @@
 //! | bytes | content |
 //! |---|---|
 //! | `0..4` | magic `b"TFG\0"` |
-//! | `4..6` | format version ([`FORMAT_VERSION`]) |
+//! | `4..6` | format version ([`FORMAT_VERSION`]; version 1 is read too) |
 //! | `6..8` | reserved, zero |
 //! | `8..12` | `n`, length of the postcard-encoded header |
 //! | `12..12+n` | [`Header`], then `header.tensor_count` [`TensorEntry`] records, postcard |
+//!
+//! The header's postcard encoding is the [`ModelConfig`] fields in declaration
+//! order (without `expand_layout`), then in version 2 the PatchExpand layout as
+//! one byte ([`ExpandLayout::byte`]), then precision, activation scales and
+//! tensor count. Version 1 has no layout byte: its blobs are of the
+//! [`ExpandLayout::Reference`] layout, and they load unchanged.
 //! | padding | zeros up to a multiple of [`DATA_ALIGN`] |
 //! | data | each tensor at a [`DATA_ALIGN`]-aligned offset, in the order the network reads them |
 //! | last 4 | CRC-32 (ISO-HDLC, as zlib's) of every byte before it |
@@ -21,14 +27,18 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ConfigError, ModelConfig};
+use crate::config::{ConfigError, ExpandLayout, ModelConfig};
 use crate::network::TensorName;
 use crate::points::POINT_COUNT;
 
 /// First four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"TFG\0";
-/// The format version this crate reads and writes.
-pub const FORMAT_VERSION: u16 = 1;
+/// The format version this crate writes (it reads this one and
+/// [`FORMAT_VERSION_1`]).
+pub const FORMAT_VERSION: u16 = 2;
+/// The format before the PatchExpand layout was recorded: read as
+/// [`ExpandLayout::Reference`].
+pub const FORMAT_VERSION_1: u16 = 1;
 /// Alignment of every tensor's data, relative to the start of the blob.
 pub const DATA_ALIGN: usize = 64;
 /// Alignment the blob's first byte must have in memory (tensor data is then
@@ -78,8 +88,9 @@ impl DType {
     }
 }
 
-/// The fixed part of the header.
+/// The fixed part of the header (encoded as [`FORMAT_VERSION`] encodes it).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(into = "wire::HeaderV2", try_from = "wire::HeaderV2")]
 pub struct Header {
     /// The network's architecture.
     pub config: ModelConfig,
@@ -165,6 +176,9 @@ pub enum BlobError {
     /// A float (f32 or fp16) model, in a build of the core without the
     /// `float` feature (an int8-only build, as the firmware's).
     PrecisionNotBuilt(Precision),
+    /// The header records a PatchExpand layout byte this build does not know
+    /// (see [`ExpandLayout`]).
+    UnknownExpandLayout(u8),
 }
 
 impl core::fmt::Display for BlobError {
@@ -174,7 +188,8 @@ impl core::fmt::Display for BlobError {
             Self::BadMagic => f.write_str("not a tfgrasp weight blob (bad magic)"),
             Self::UnsupportedVersion(v) => write!(
                 f,
-                "blob format version {v} is not supported (this build reads version {FORMAT_VERSION})"
+                "blob format version {v} is not supported (this build reads versions \
+                 {FORMAT_VERSION_1} and {FORMAT_VERSION})"
             ),
             Self::ChecksumMismatch => f.write_str("blob checksum mismatch: the file is corrupt"),
             Self::MalformedHeader => f.write_str("blob header does not decode"),
@@ -209,6 +224,11 @@ impl core::fmt::Display for BlobError {
                 f,
                 "{p:?} model: this build of the engine runs int8 models only (core feature `float` is off)"
             ),
+            Self::UnknownExpandLayout(b) => write!(
+                f,
+                "blob records PatchExpand layout {b}, which this build does not run \
+                 (0 reference, 1 pixel shuffle)"
+            ),
         }
     }
 }
@@ -242,7 +262,7 @@ impl<'a> Blob<'a> {
             return Err(BlobError::BadMagic);
         }
         let version = u16::from_le_bytes([bytes[4], bytes[5]]);
-        if version != FORMAT_VERSION {
+        if version != FORMAT_VERSION && version != FORMAT_VERSION_1 {
             return Err(BlobError::UnsupportedVersion(version));
         }
         let header_len = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize;
@@ -266,8 +286,7 @@ impl<'a> Blob<'a> {
         if !(bytes.as_ptr() as usize).is_multiple_of(BASE_ALIGN) {
             return Err(BlobError::MisalignedBlob);
         }
-        let (header, table) = postcard::take_from_bytes::<Header>(&bytes[PREAMBLE..header_end])
-            .map_err(|_| BlobError::MalformedHeader)?;
+        let (header, table) = wire::decode(version, &bytes[PREAMBLE..header_end])?;
         header.config.validate().map_err(BlobError::Config)?;
         let expected_scales = match header.precision {
             Precision::Int8 => POINT_COUNT,
@@ -526,4 +545,122 @@ fn encode<'b, T: Serialize>(value: &T, buf: &'b mut [u8]) -> Result<&'b mut [u8]
 
 const fn align_up(x: usize) -> usize {
     x.div_ceil(DATA_ALIGN) * DATA_ALIGN
+}
+
+/// The header's encodings, one per format version.
+mod wire {
+    use serde::{Deserialize, Serialize};
+
+    use super::{BlobError, ExpandLayout, Header, ModelConfig, Precision, FORMAT_VERSION_1};
+    use crate::points::POINT_COUNT;
+
+    /// [`ModelConfig`] without the layout, as both versions encode it.
+    #[derive(Clone, Copy, Serialize, Deserialize)]
+    pub(super) struct Config {
+        in_chans: u8,
+        embed_dim: u16,
+        depths: [u8; 4],
+        num_heads: [u8; 4],
+        window_size: u8,
+        patch_size: u8,
+        img_size: u16,
+        mlp_ratio: u8,
+        layernorm_eps: f32,
+    }
+
+    impl Config {
+        fn with_layout(self, expand_layout: ExpandLayout) -> ModelConfig {
+            ModelConfig {
+                in_chans: self.in_chans,
+                embed_dim: self.embed_dim,
+                depths: self.depths,
+                num_heads: self.num_heads,
+                window_size: self.window_size,
+                patch_size: self.patch_size,
+                img_size: self.img_size,
+                mlp_ratio: self.mlp_ratio,
+                layernorm_eps: self.layernorm_eps,
+                expand_layout,
+            }
+        }
+    }
+
+    impl From<ModelConfig> for Config {
+        fn from(c: ModelConfig) -> Self {
+            Self {
+                in_chans: c.in_chans,
+                embed_dim: c.embed_dim,
+                depths: c.depths,
+                num_heads: c.num_heads,
+                window_size: c.window_size,
+                patch_size: c.patch_size,
+                img_size: c.img_size,
+                mlp_ratio: c.mlp_ratio,
+                layernorm_eps: c.layernorm_eps,
+            }
+        }
+    }
+
+    /// Version 1: no layout byte.
+    #[derive(Deserialize)]
+    pub(super) struct HeaderV1 {
+        config: Config,
+        precision: Precision,
+        activation_scales: heapless::Vec<f32, POINT_COUNT>,
+        tensor_count: u32,
+    }
+
+    /// Version 2: the layout byte after the configuration.
+    #[derive(Clone, Serialize, Deserialize)]
+    pub(super) struct HeaderV2 {
+        config: Config,
+        expand_layout: u8,
+        precision: Precision,
+        activation_scales: heapless::Vec<f32, POINT_COUNT>,
+        tensor_count: u32,
+    }
+
+    impl From<Header> for HeaderV2 {
+        fn from(h: Header) -> Self {
+            Self {
+                config: h.config.into(),
+                expand_layout: h.config.expand_layout.byte(),
+                precision: h.precision,
+                activation_scales: h.activation_scales,
+                tensor_count: h.tensor_count,
+            }
+        }
+    }
+
+    impl TryFrom<HeaderV2> for Header {
+        type Error = BlobError;
+
+        fn try_from(h: HeaderV2) -> Result<Self, BlobError> {
+            let layout = ExpandLayout::from_byte(h.expand_layout)
+                .ok_or(BlobError::UnknownExpandLayout(h.expand_layout))?;
+            Ok(Self {
+                config: h.config.with_layout(layout),
+                precision: h.precision,
+                activation_scales: h.activation_scales,
+                tensor_count: h.tensor_count,
+            })
+        }
+    }
+
+    /// The header of a blob of format `version` (1 or 2) and the bytes after it.
+    pub(super) fn decode(version: u16, bytes: &[u8]) -> Result<(Header, &[u8]), BlobError> {
+        let malformed = |_| BlobError::MalformedHeader;
+        if version == FORMAT_VERSION_1 {
+            let (h, rest) = postcard::take_from_bytes::<HeaderV1>(bytes).map_err(malformed)?;
+            let header = Header {
+                config: h.config.with_layout(ExpandLayout::Reference),
+                precision: h.precision,
+                activation_scales: h.activation_scales,
+                tensor_count: h.tensor_count,
+            };
+            return Ok((header, rest));
+        }
+        let (h, rest) = postcard::take_from_bytes::<HeaderV2>(bytes).map_err(malformed)?;
+        Ok((Header::try_from(h)?, rest))
+    }
 }

@@ -1,7 +1,5 @@
 //! Model configuration: the `SwinTransformerSys` family that TF-Grasp uses.
 
-use serde::{Deserialize, Serialize};
-
 /// Side of the square network input, in pixels.
 pub const IMAGE_SIZE: usize = 224;
 /// Side of a square patch of the patch embedding, in pixels.
@@ -27,13 +25,66 @@ pub const MAP_PIXELS: usize = IMAGE_SIZE * IMAGE_SIZE;
 /// Largest embedding width the engine accepts.
 pub const MAX_EMBED_DIM: usize = 96;
 
+/// Where a PatchExpand puts the outputs of one token.
+///
+/// Every PatchExpand (the x2 expands of the decoder and the final x4 `up`)
+/// maps token `(i, j)` of an `h` x `h` grid through a bias-free Linear to
+/// `s * s` sub-tokens (`s` = 2 or 4), sub-token `q` being channels
+/// `q * C'..(q + 1) * C'` of the product. The layouts differ in where
+/// sub-token `q` goes in the `s h` x `s h` output grid:
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[repr(u8)]
+pub enum ExpandLayout {
+    /// The authors' code: a plain reshape of the flat `h*h x (s*s*C')`
+    /// buffer, so sub-token `q` of token `t = i h + j` is flat output token
+    /// `s*s*t + q` (row-major), which lies away from the token's own pixels.
+    #[default]
+    Reference = 0,
+    /// Swin-Unet's `rearrange('b h w (p1 p2 c) -> b (h p1) (w p2) c')`, as
+    /// `TFGrasp(shuffle=True)` in `weights/train/model.py`: sub-token
+    /// `q = p1 s + p2` goes to output row `s i + p1`, column `s j + p2`.
+    PixelShuffle = 1,
+}
+
+impl ExpandLayout {
+    /// The layout a blob records as `byte`, if this build knows it.
+    pub const fn from_byte(byte: u8) -> Option<Self> {
+        match byte {
+            0 => Some(Self::Reference),
+            1 => Some(Self::PixelShuffle),
+            _ => None,
+        }
+    }
+
+    /// The byte a blob records for this layout.
+    pub const fn byte(self) -> u8 {
+        self as u8
+    }
+
+    /// Flat row-major index in the `scale * side` square output grid of
+    /// sub-token `q` (`0..scale * scale`) of input token `t` of a
+    /// `side` x `side` grid.
+    #[inline(always)]
+    pub const fn output_index(self, t: usize, q: usize, side: usize, scale: usize) -> usize {
+        match self {
+            Self::Reference => scale * scale * t + q,
+            Self::PixelShuffle => {
+                let (i, j) = (t / side, t % side);
+                (scale * i + q / scale) * (scale * side) + scale * j + q % scale
+            }
+        }
+    }
+}
+
 /// Architecture of a TF-Grasp network, as stored in a weight blob.
 ///
-/// Only the input channels and the embedding width vary; the rest of the
-/// family (224x224 input, patch 4, window 7, depths `[2,2,2,2]`, heads
-/// `[1,2,4,8]`, MLP ratio 4 with ReLU) is fixed and recorded here so that a
-/// blob of another architecture is rejected rather than misread.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+/// Only the input channels, the embedding width and the PatchExpand layout
+/// vary; the rest of the family (224x224 input, patch 4, window 7, depths
+/// `[2,2,2,2]`, heads `[1,2,4,8]`, MLP ratio 4 with ReLU) is fixed and
+/// recorded here so that a blob of another architecture is rejected rather
+/// than misread.
+#[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct ModelConfig {
     /// 1 (depth), 3 (RGB) or 4 (RGB-D: depth, r, g, b).
@@ -54,6 +105,8 @@ pub struct ModelConfig {
     pub mlp_ratio: u8,
     /// LayerNorm epsilon.
     pub layernorm_eps: f32,
+    /// Where the PatchExpands put their outputs.
+    pub expand_layout: ExpandLayout,
 }
 
 /// Why a [`ModelConfig`] is not one the engine runs.
@@ -104,6 +157,15 @@ impl ModelConfig {
             img_size: IMAGE_SIZE as u16,
             mlp_ratio: MLP_RATIO as u8,
             layernorm_eps: 1e-5,
+            expand_layout: ExpandLayout::Reference,
+        }
+    }
+
+    /// The same network with PatchExpand layout `layout`.
+    pub const fn with_expand_layout(self, layout: ExpandLayout) -> Self {
+        Self {
+            expand_layout: layout,
+            ..self
         }
     }
 
@@ -190,6 +252,41 @@ mod tests {
         let mut deep = ModelConfig::DEPTH_C48;
         deep.depths = [2, 2, 6, 2];
         assert_eq!(deep.validate(), Err(ConfigError::Architecture("depths")));
+    }
+
+    #[test]
+    fn expand_layouts_place_sub_tokens() {
+        use ExpandLayout::{PixelShuffle, Reference};
+        for layout in [Reference, PixelShuffle] {
+            assert_eq!(ExpandLayout::from_byte(layout.byte()), Some(layout));
+        }
+        assert_eq!(ExpandLayout::from_byte(2), None);
+        // Reference: token t's outputs are flat tokens s*s*t..s*s*t + s*s - 1.
+        assert_eq!(Reference.output_index(5, 3, 7, 2), 23);
+        assert_eq!(Reference.output_index(100, 15, 56, 4), 1615);
+        // Pixel shuffle: token (1, 2) of a 7x7 grid, sub-token (1, 1) -> (3, 5) of 14x14.
+        assert_eq!(PixelShuffle.output_index(9, 3, 7, 2), 3 * 14 + 5);
+        // x4: token (2, 3) of 56x56, sub-token (3, 1) -> pixel (11, 13) of 224x224.
+        assert_eq!(
+            PixelShuffle.output_index(2 * 56 + 3, 13, 56, 4),
+            11 * 224 + 13
+        );
+        // Both are permutations of the output grid.
+        for (side, scale) in [(7, 2), (14, 2), (28, 2), (56, 4)] {
+            for layout in [Reference, PixelShuffle] {
+                let mut seen = std::vec![false; side * side * scale * scale];
+                for t in 0..side * side {
+                    for q in 0..scale * scale {
+                        let o = layout.output_index(t, q, side, scale);
+                        assert!(!seen[o], "{layout:?} {side} {scale}: {o} twice");
+                        // The x2 expands run in place, last token first: every
+                        // output (C/2 wide) starts at or after its input (C wide).
+                        assert!(scale == 4 || o >= 2 * t, "{layout:?} {t} {q}");
+                        seen[o] = true;
+                    }
+                }
+            }
+        }
     }
 
     #[test]

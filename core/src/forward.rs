@@ -11,8 +11,8 @@
 //! row is stored, so in-place updates need no global rescaling.
 
 use crate::config::{
-    ModelConfig, BLOCKS_PER_STAGE, GRID, HEADS, IMAGE_SIZE, MAX_EMBED_DIM, MLP_RATIO, PATCH_SIZE,
-    SHIFT, STAGES, WINDOW, WINDOW_TOKENS,
+    ExpandLayout, ModelConfig, BLOCKS_PER_STAGE, GRID, HEADS, IMAGE_SIZE, MAX_EMBED_DIM, MLP_RATIO,
+    PATCH_SIZE, SHIFT, STAGES, WINDOW, WINDOW_TOKENS,
 };
 use crate::kernels::{FloatBuild, Kernels};
 use crate::maps::{MapElem, MapScales};
@@ -787,7 +787,8 @@ fn merge<N: Numerics, O: Observer>(
     }
 }
 
-/// Patch expand of decoder step `i`, in place: `tokens` of `dim` become `4 tokens` of `dim/2`.
+/// Patch expand of decoder step `i`, in place: the `side` x `side` tokens of
+/// `dim` become `2 side` x `2 side` tokens of `dim/2`, placed by `layout`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn expand<N: Numerics, O: Observer>(
@@ -795,14 +796,17 @@ fn expand<N: Numerics, O: Observer>(
     ex: &Expand<'_, N::Weight>,
     i: u8,
     x: &mut Tokens<'_, N>,
-    tokens: usize,
+    (side, layout): (usize, ExpandLayout),
     dim: usize,
     bufs: &mut LayerBufs<'_, N>,
 ) {
-    let (n, half) = (2 * dim, dim / 2);
-    // Backwards: the outputs of tokens [start, end) land at or after element
-    // 2 * start * dim (and scale 4 * start), beyond the inputs [0, start)
-    // still to be read. A tile is read completely before any of it is written.
+    let (n, half, tokens) = (2 * dim, dim / 2, side * side);
+    // Output token of row q of a tile's output (sub-token q % 4 of token start + q / 4).
+    let dst = |start: usize, q: usize| layout.output_index(start + q / 4, q % 4, side, 2);
+    // Backwards: in both layouts token t's outputs are tokens >= 2t (of
+    // dim/2), so they land at or after element t * dim (and scale t), beyond
+    // the inputs [0, start) still to be read when t >= start. A tile is read
+    // completely before any of it is written.
     let mut end = tokens;
     while end > 0 {
         let start = end.saturating_sub(TILE_ROWS);
@@ -822,9 +826,9 @@ fn expand<N: Numerics, O: Observer>(
         // Each output row holds its token's 4 new tokens, in order.
         layer_norm_rows(out, half, &ex.norm, ctx.eps);
         for (q, row) in out.chunks_exact(half).enumerate() {
-            ctx.obs.observe(Point::Expand(i), 4 * start + q, row);
+            ctx.obs.observe(Point::Expand(i), dst(start, q), row);
         }
-        x.store_rows(|q| 4 * start + q, out, half);
+        x.store_rows(|q| dst(start, q), out, half);
         end = start;
     }
 }
@@ -1167,7 +1171,7 @@ fn encoder_decoder<N: Numerics, O: Observer>(
                 &net.expands[i],
                 i as u8,
                 &mut x,
-                tokens,
+                (side, cfg.expand_layout),
                 layout.dim,
                 &mut bufs,
             );
@@ -1304,6 +1308,7 @@ fn heads<N: Numerics, O: Observer>(
     let (out, tile_in): (&mut [f32], &mut [N::KernelIn]) = (typed(out), typed(tile_in));
     let map = ctx.scales.maps();
     let folded = FoldedHeads::new(&net.up.norm, net.heads, c);
+    let layout = cfg.expand_layout;
     let tokens = GRID * GRID;
     let mut start = 0;
     while start < tokens {
@@ -1343,7 +1348,7 @@ fn heads<N: Numerics, O: Observer>(
                 let mut v = [[0.0f32; 4]; TILE_ROWS];
                 folded.apply_rows(tile, ctx.eps, &mut v);
                 for (r, v) in v.iter().take(tile.len() / c).enumerate() {
-                    let p = 16 * (start + t * TILE_ROWS + r) + q;
+                    let p = layout.output_index(start + t * TILE_ROWS + r, q, GRID, 4);
                     for (j, value) in v.iter().enumerate() {
                         ctx.obs
                             .observe(Point::Head(j as u8), p, core::slice::from_ref(value));

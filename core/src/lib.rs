@@ -71,6 +71,6 @@ pub mod postprocess;
 pub mod preprocess;
 
 pub use blob::{BlobError, Precision};
-pub use config::ModelConfig;
+pub use config::{ExpandLayout, ModelConfig};
 pub use engine::{Engine, EngineError, Model, Plane};
 pub use grasp::Grasp;

@@ -14,14 +14,14 @@ use std::path::PathBuf;
 
 use tfgrasp_core::blob::{
     encoded_len, write_blob, BlobError, DType, Header, Precision, TensorData, TensorEntry,
-    BASE_ALIGN, DATA_ALIGN, FORMAT_VERSION, MAGIC, MAX_HEADER_LEN,
+    BASE_ALIGN, DATA_ALIGN, FORMAT_VERSION, FORMAT_VERSION_1, MAGIC, MAX_HEADER_LEN,
 };
 use tfgrasp_core::config::{ConfigError, ModelConfig, MAP_PIXELS};
 use tfgrasp_core::network::{tensor_specs, BlockPart, Module, Param, TensorName};
 use tfgrasp_core::points::{Stage, POINT_COUNT};
 use tfgrasp_core::postprocess::PostParams;
 use tfgrasp_core::preprocess::{Crop, DepthFrame, PreprocessError, RgbFrame};
-use tfgrasp_core::{Engine, EngineError, Model};
+use tfgrasp_core::{Engine, EngineError, ExpandLayout, Model, Plane};
 
 const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
@@ -172,8 +172,45 @@ impl Parts {
     /// Encodes as the format describes (see `core/src/blob.rs`), with a correct
     /// checksum, whatever the header and table say.
     fn encode(&self) -> AlignedBytes {
+        let mut head = vec![0u8; 64 * 1024];
+        let n = postcard::to_slice(&self.header, &mut head).unwrap().len();
+        self.encode_with(FORMAT_VERSION, &head[..n])
+    }
+
+    /// Encodes as format version 1, whose header has no PatchExpand layout byte.
+    fn encode_v1(&self) -> AlignedBytes {
+        let h = &self.header;
+        let v1 = (
+            config_fields(&h.config),
+            h.precision,
+            &h.activation_scales,
+            h.tensor_count,
+        );
+        let mut head = vec![0u8; 64 * 1024];
+        let n = postcard::to_slice(&v1, &mut head).unwrap().len();
+        self.encode_with(FORMAT_VERSION_1, &head[..n])
+    }
+
+    /// Encodes as version 2 with the layout byte `layout`, known or not.
+    fn encode_layout_byte(&self, layout: u8) -> AlignedBytes {
+        let h = &self.header;
+        let v2 = (
+            config_fields(&h.config),
+            layout,
+            h.precision,
+            &h.activation_scales,
+            h.tensor_count,
+        );
+        let mut head = vec![0u8; 64 * 1024];
+        let n = postcard::to_slice(&v2, &mut head).unwrap().len();
+        self.encode_with(FORMAT_VERSION, &head[..n])
+    }
+
+    /// The blob of format `version` with the encoded header `head`.
+    fn encode_with(&self, version: u16, head: &[u8]) -> AlignedBytes {
         let mut table = vec![0u8; 64 * 1024 + 64 * self.entries.len()];
-        let mut pos = postcard::to_slice(&self.header, &mut table).unwrap().len();
+        table[..head.len()].copy_from_slice(head);
+        let mut pos = head.len();
         for e in &self.entries {
             pos += postcard::to_slice(e, &mut table[pos..]).unwrap().len();
         }
@@ -182,7 +219,7 @@ impl Parts {
         let mut out = AlignedBytes::zeroed(data_start + self.data.len() + 4);
         let b = out.bytes_mut();
         b[0..4].copy_from_slice(&MAGIC);
-        b[4..6].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+        b[4..6].copy_from_slice(&version.to_le_bytes());
         b[8..12].copy_from_slice(&(table.len() as u32).to_le_bytes());
         b[12..12 + table.len()].copy_from_slice(&table);
         b[data_start..data_start + self.data.len()].copy_from_slice(&self.data);
@@ -195,6 +232,22 @@ impl Parts {
         let bytes = self.encode();
         12 + u32::from_le_bytes(bytes.bytes()[8..12].try_into().unwrap()) as usize
     }
+}
+
+/// The configuration's fields as both format versions encode them (without the layout).
+#[allow(clippy::type_complexity)]
+fn config_fields(c: &ModelConfig) -> (u8, u16, [u8; 4], [u8; 4], u8, u8, u16, u8, f32) {
+    (
+        c.in_chans,
+        c.embed_dim,
+        c.depths,
+        c.num_heads,
+        c.window_size,
+        c.patch_size,
+        c.img_size,
+        c.mlp_ratio,
+        c.layernorm_eps,
+    )
 }
 
 /// The same blob through the crate's own writer.
@@ -363,13 +416,78 @@ fn wrong_magic() {
 #[test]
 fn unknown_version() {
     let good = Parts::new(TINY, Precision::F32).encode();
-    for version in [0u16, 2, 0x0100, u16::MAX] {
+    for version in [0u16, 3, 0x0100, u16::MAX] {
         let mut bytes = AlignedBytes::from_slice(good.bytes());
         bytes.bytes_mut()[4..6].copy_from_slice(&version.to_le_bytes());
         bytes.reseal();
         let err = load(&bytes).unwrap_err();
         assert_eq!(err, BlobError::UnsupportedVersion(version));
         assert!(err.to_string().contains(&version.to_string()), "{err}");
+    }
+}
+
+/// The three output planes of `model` on a fixed input.
+fn planes(model: &Model<'_>) -> Vec<f32> {
+    let mut words = Vec::new();
+    let mut engine = Engine::new(model, arena(&mut words, model.plan().arena_bytes(), 0)).unwrap();
+    let chans = model.config().input_channels();
+    let input: Vec<f32> = (0..chans * MAP_PIXELS)
+        .map(|i| ((i as f32) * 0.013).sin())
+        .collect();
+    engine.set_input(&input).unwrap();
+    engine.infer().unwrap();
+    let mut out = Vec::with_capacity(3 * MAP_PIXELS);
+    for plane in [Plane::Quality, Plane::Angle, Plane::Width] {
+        for p in 0..MAP_PIXELS {
+            out.push(engine.map_value(plane, p).unwrap());
+        }
+    }
+    out
+}
+
+/// Version-1 blobs (the shipped `weights/*.tfg`) have no layout byte: they load
+/// as the reference layout and run exactly as the same weights written as version 2.
+#[test]
+fn version_1_blobs_load_as_the_reference_layout() {
+    for precision in [Precision::F32, Precision::F16, Precision::Int8] {
+        let parts = Parts::new(TINY, precision);
+        let (v1, v2) = (parts.encode_v1(), parts.encode());
+        assert_eq!(u16::from_le_bytes([v1.bytes()[4], v1.bytes()[5]]), 1);
+        assert_eq!(u16::from_le_bytes([v2.bytes()[4], v2.bytes()[5]]), 2);
+        let (m1, m2) = (load(&v1).unwrap(), load(&v2).unwrap());
+        assert_eq!(*m1.config(), TINY, "{precision:?}");
+        assert_eq!(m1.config().expand_layout, ExpandLayout::Reference);
+        if precision == Precision::F16 {
+            // The release build runs every precision; one forward pass suffices here.
+            let (a, b) = (planes(&m1), planes(&m2));
+            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+        }
+    }
+}
+
+/// The layout byte round-trips through the writer, changes the output, and an
+/// unknown value is its own error.
+#[test]
+fn expand_layout_is_recorded_and_unknown_layouts_are_refused() {
+    let shuffle = TINY.with_expand_layout(ExpandLayout::PixelShuffle);
+    let reference = Parts::new(TINY, Precision::F32);
+    let parts = Parts::new(shuffle, Precision::F32);
+    let ours = parts.encode();
+    assert_eq!(ours.bytes(), write_with_crate(&parts).bytes());
+    assert_eq!(ours.bytes(), parts.encode_layout_byte(1).bytes());
+    let model = load(&ours).unwrap();
+    assert_eq!(*model.config(), shuffle);
+    // Same weights, other layout: other maps.
+    let (a, b) = (planes(&load(&reference.encode()).unwrap()), planes(&model));
+    let differ = a.iter().zip(&b).filter(|(x, y)| x != y).count();
+    assert!(differ > MAP_PIXELS, "only {differ} values differ");
+    for byte in [2u8, 7, 0xff] {
+        let err = load(&parts.encode_layout_byte(byte))
+            .map(|_| ())
+            .unwrap_err();
+        assert_eq!(err, BlobError::UnknownExpandLayout(byte));
+        let msg = err.to_string();
+        assert!(msg.contains(&format!("layout {byte}")), "{msg}");
     }
 }
 

@@ -14,7 +14,7 @@ use anyhow::{anyhow, bail, ensure, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
-use tfgrasp_core::{Grasp, Model, Precision};
+use tfgrasp_core::{ExpandLayout, Grasp, Model, Precision};
 use tfgrasp_host::{cli, outln};
 use tfgrasp_quantize::calibrate::{Calibrator, Method};
 use tfgrasp_quantize::checkpoint;
@@ -53,6 +53,10 @@ struct RandomCheckpointArgs {
     /// Input channels: 1 depth, 3 RGB, 4 RGB-D.
     #[arg(long, default_value_t = 1)]
     in_chans: u8,
+    /// Pixel-shuffle PatchExpand layout (`TFGrasp(shuffle=True)`): the same weights
+    /// as without it, plus the `expand_pixel_shuffle` marker.
+    #[arg(long)]
+    shuffle: bool,
     /// Where to write the .safetensors file.
     #[arg(long, short)]
     output: PathBuf,
@@ -226,6 +230,13 @@ fn precision_name(p: Precision) -> &'static str {
     }
 }
 
+fn layout_name(l: ExpandLayout) -> &'static str {
+    match l {
+        ExpandLayout::Reference => "reference",
+        ExpandLayout::PixelShuffle => "pixel-shuffle",
+    }
+}
+
 /// Whole KiB, rounded to nearest.
 fn kib(bytes: usize) -> usize {
     (bytes + 512) / 1024
@@ -262,28 +273,35 @@ fn convert(args: &ConvertArgs) -> Result<()> {
     let working = model.plan().working_bytes();
     write_atomically(&args.output, blob.as_bytes())?;
     outln!(
-        "wrote {}: {:.1} MB {} blob, working memory {working} bytes ({} KiB)",
+        "wrote {}: {:.1} MB {} blob, {} PatchExpand, working memory {working} bytes ({} KiB)",
         args.output.display(),
         blob.as_bytes().len() as f64 / 1e6,
         precision_name(precision),
+        layout_name(cfg.expand_layout),
         kib(working),
     )?;
     Ok(())
 }
 
 fn random_checkpoint(args: &RandomCheckpointArgs) -> Result<()> {
-    let cfg = tfgrasp_core::ModelConfig::new(args.in_chans, args.embed);
+    let layout = if args.shuffle {
+        ExpandLayout::PixelShuffle
+    } else {
+        ExpandLayout::Reference
+    };
+    let cfg = tfgrasp_core::ModelConfig::new(args.in_chans, args.embed).with_expand_layout(layout);
     cfg.validate()
         .map_err(|e| anyhow!("no such network: {e}"))?;
     let ck = checkpoint::random::random_checkpoint(&cfg, args.seed);
     let bytes = checkpoint::safetensors::write(&ck)?;
     write_atomically(&args.output, &bytes)?;
     outln!(
-        "wrote {}: random weights, seed {}, embed {}, {} input channel(s)",
+        "wrote {}: random weights, seed {}, embed {}, {} input channel(s), {} PatchExpand",
         args.output.display(),
         args.seed,
         args.embed,
-        args.in_chans
+        args.in_chans,
+        layout_name(layout)
     )?;
     Ok(())
 }
@@ -363,12 +381,13 @@ fn source_name(m: &LoadedModel) -> &'static str {
 
 fn describe(path: &Path, m: &LoadedModel) -> String {
     format!(
-        "{} ({}, {}, embed {}, {} input channel(s))",
+        "{} ({}, {}, embed {}, {} input channel(s), {} PatchExpand)",
         path.display(),
         source_name(m),
         precision_name(m.precision),
         m.config.embed_dim,
-        m.config.input_channels()
+        m.config.input_channels(),
+        layout_name(m.config.expand_layout)
     )
 }
 

@@ -54,6 +54,7 @@ fn meta_config(folder: &str) -> ModelConfig {
         img_size: u("img_size") as u16,
         mlp_ratio: c["mlp_ratio"].as_f64().unwrap() as u8,
         layernorm_eps: c["layernorm_eps"].as_f64().unwrap() as f32,
+        expand_layout: tfgrasp_core::ExpandLayout::Reference,
     }
 }
 

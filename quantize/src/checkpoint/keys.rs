@@ -2,12 +2,17 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use tfgrasp_core::config::{ModelConfig, IMAGE_SIZE, STAGES};
+use tfgrasp_core::config::{ExpandLayout, ModelConfig, IMAGE_SIZE, STAGES};
 
 use super::{Checkpoint, DType, ImportError, Tensor};
 
 /// Names shown in an error listing.
 const SHOW: usize = 6;
+
+/// The buffer (f32, `[1]`, value 1) that marks a state dict of the
+/// pixel-shuffle PatchExpand variant (`TFGrasp(shuffle=True)` in
+/// `weights/train/model.py`); the reference layout has no such key.
+pub const SHUFFLE_KEY: &str = "expand_pixel_shuffle";
 
 /// One Swin block: its key prefix, channels, heads, token-grid side.
 struct Block {
@@ -150,9 +155,14 @@ pub fn expected_tensors(cfg: &ModelConfig) -> Vec<(String, Vec<usize>)> {
 
 /// The buffers a state dict may carry besides the learned tensors: every
 /// block's `attn.relative_position_index` (i64) and, for shifted blocks only,
-/// `attn_mask` (f32, windows x tokens x tokens). None is required.
+/// `attn_mask` (f32, windows x tokens x tokens); none of these is required.
+/// A pixel-shuffle configuration also has [`SHUFFLE_KEY`], which names the
+/// layout and so is required ([`infer_config`] reads the layout from it).
 pub fn expected_buffers(cfg: &ModelConfig) -> Vec<(String, Vec<usize>, DType)> {
     let mut v = Vec::new();
+    if cfg.expand_layout == ExpandLayout::PixelShuffle {
+        v.push((SHUFFLE_KEY.to_string(), vec![1], DType::F32));
+    }
     for b in blocks(cfg) {
         let (w, shift) = b.window_shift(cfg);
         let n = w * w;
@@ -252,8 +262,9 @@ fn narrow<T: TryFrom<usize>>(v: usize, what: &str) -> Result<T, ImportError> {
 /// `layers.{i}.blocks.{j}` keys; heads from each stage's first
 /// `relative_position_bias_table` ([(2w-1)^2, heads]), which also gives the
 /// window; the MLP ratio from `mlp.fc1`; the image side from stage 0's
-/// `attn_mask` window count when present (224 otherwise). LayerNorm epsilon is
-/// not stored: the reference's 1e-5 is assumed.
+/// `attn_mask` window count when present (224 otherwise); the PatchExpand
+/// layout from the presence of [`SHUFFLE_KEY`]. LayerNorm epsilon is not
+/// stored: the reference's 1e-5 is assumed.
 pub fn infer_config(ck: &Checkpoint) -> Result<ModelConfig, ImportError> {
     let Some(pe) = ck.get("patch_embed.proj.weight") else {
         return Err(ImportError::NotTfGrasp {
@@ -340,6 +351,9 @@ pub fn infer_config(ck: &Checkpoint) -> Result<ModelConfig, ImportError> {
             return infer_err(format!("`layers.0.blocks.0.mlp.fc1.weight` is {fc1:?}"));
         }
     }
+    if ck.get(SHUFFLE_KEY).is_some() {
+        cfg.expand_layout = ExpandLayout::PixelShuffle;
+    }
     cfg.img_size = IMAGE_SIZE as u16;
     if let Some(mask) = ck.get("layers.0.blocks.1.attn_mask") {
         if let Some(&nw) = mask.shape.first() {
@@ -422,6 +436,23 @@ pub fn validate(ck: &Checkpoint, cfg: &ModelConfig) -> Result<(), ImportError> {
     }
     for (name, shape, dtype) in &buffers {
         check(name, shape, *dtype)?;
+    }
+    if cfg.expand_layout == ExpandLayout::PixelShuffle {
+        match ck.f32(SHUFFLE_KEY) {
+            None => {
+                return Err(ImportError::Missing {
+                    names: vec![SHUFFLE_KEY.to_string()],
+                    count: 1,
+                })
+            }
+            Some([1.0]) => {}
+            Some(found) => {
+                return Err(ImportError::BufferMismatch {
+                    name: SHUFFLE_KEY.to_string(),
+                    msg: format!("holds {found:?}, expected [1.0]"),
+                })
+            }
+        }
     }
     for b in blocks(cfg) {
         let (w, shift) = b.window_shift(cfg);

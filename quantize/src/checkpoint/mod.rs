@@ -10,8 +10,9 @@
 //! Both give a [`Checkpoint`]: a map from the reference's key names
 //! (`layers.0.blocks.1.attn.qkv.weight`, ...) to [`Tensor`]s, materialised
 //! contiguous and row-major. [`infer_config`] derives the [`ModelConfig`] from
-//! the tensor shapes and [`validate`] checks the checkpoint against the full list
-//! of tensors the authors' `SwinTransformerSys` has ([`expected_tensors`]).
+//! the tensor shapes (and the PatchExpand layout from the [`SHUFFLE_KEY`]
+//! marker) and [`validate`] checks the checkpoint against the full list of
+//! tensors the authors' `SwinTransformerSys` has ([`expected_tensors`]).
 //!
 //! # `module.` prefix
 //!
@@ -42,7 +43,7 @@ pub mod random;
 pub mod safetensors;
 
 pub use keys::{derive_attn_mask, derive_relative_position_index, expected_buffers};
-pub use keys::{expected_tensors, infer_config, validate};
+pub use keys::{expected_tensors, infer_config, validate, SHUFFLE_KEY};
 
 /// Element type of a [`Tensor`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -4,14 +4,16 @@
 
 use std::collections::BTreeMap;
 
-use tfgrasp_core::ModelConfig;
+use tfgrasp_core::{ExpandLayout, ModelConfig};
 
-use super::{expected_tensors, Checkpoint, Tensor, TensorData};
+use super::{expected_tensors, Checkpoint, Tensor, TensorData, SHUFFLE_KEY};
 
 /// A checkpoint of `cfg` with "scaled random" weights as the reference
 /// fixtures' (`shared/reference/README.md`): Linear and conv weights normal
 /// with std 1/sqrt(fan_in), biases std 0.1, LayerNorm gains 1 + std 0.2,
-/// relative position bias tables standard normal. Deterministic in `seed`.
+/// relative position bias tables standard normal. Deterministic in `seed`;
+/// the weights do not depend on the PatchExpand layout, which a
+/// pixel-shuffle `cfg` marks with the [`SHUFFLE_KEY`] buffer.
 pub fn random_checkpoint(cfg: &ModelConfig, seed: u64) -> Checkpoint {
     let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
     let mut uniform = move || {
@@ -49,6 +51,13 @@ pub fn random_checkpoint(cfg: &ModelConfig, seed: u64) -> Checkpoint {
             },
         );
     }
+    if cfg.expand_layout == ExpandLayout::PixelShuffle {
+        let marker = Tensor {
+            shape: vec![1],
+            data: TensorData::F32(vec![1.0]),
+        };
+        tensors.insert(SHUFFLE_KEY.to_string(), marker);
+    }
     Checkpoint { tensors }
 }
 
@@ -65,5 +74,12 @@ mod tests {
         assert_ne!(a, random_checkpoint(&cfg, 2));
         validate(&a, &cfg).unwrap();
         assert_eq!(infer_config(&a).unwrap(), cfg);
+        let shuffle_cfg = cfg.with_expand_layout(ExpandLayout::PixelShuffle);
+        let mut s = random_checkpoint(&shuffle_cfg, 1);
+        validate(&s, &shuffle_cfg).unwrap();
+        assert_eq!(infer_config(&s).unwrap(), shuffle_cfg);
+        // The same weights, plus the marker.
+        assert!(s.tensors.remove(SHUFFLE_KEY).is_some());
+        assert_eq!(s, a);
     }
 }
