@@ -5,10 +5,10 @@ use std::path::PathBuf;
 
 use safetensors::tensor::TensorView;
 use safetensors::Dtype;
-use tfgrasp_core::config::ModelConfig;
+use tfgrasp_core::config::{ExpandLayout, ModelConfig};
 use tfgrasp_quantize::checkpoint::{
     self, expected_buffers, expected_tensors, from_bytes, infer_config, validate, Checkpoint,
-    ImportError, TensorData,
+    ImportError, TensorData, SHUFFLE_KEY,
 };
 
 fn shared() -> PathBuf {
@@ -618,4 +618,84 @@ fn cpython_protocol4_deflated_parameters() {
     assert_eq!(ck.get("t").unwrap().shape, [3, 2]);
     assert_eq!(ck.f32("p").unwrap(), [2.0, 3.0, 4.0, 5.0]);
     assert_eq!(ck.f32("big").unwrap(), [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
+}
+
+// ------------------------------------------------------------ pixel-shuffle marker
+
+/// The marker `TFGrasp(shuffle=True)` adds to its state dict.
+fn shuffle_marker(value: f32) -> (String, Vec<usize>, Vec<u8>) {
+    (SHUFFLE_KEY.to_string(), vec![1], f32_bytes(&[value]))
+}
+
+#[test]
+fn shuffle_marker_in_safetensors_selects_the_pixel_shuffle_layout() {
+    let mut t = full_tensors(&SMALL);
+    t.push(shuffle_marker(1.0));
+    let (_, cfg) = import(&safetensors_file(&t)).unwrap();
+    assert_eq!(cfg, SMALL.with_expand_layout(ExpandLayout::PixelShuffle));
+
+    // A marker of another value or shape is refused, naming it.
+    let mut t = full_tensors(&SMALL);
+    t.push(shuffle_marker(0.0));
+    let e = import(&safetensors_file(&t)).unwrap_err();
+    assert!(matches!(e, ImportError::BufferMismatch { .. }), "{e}");
+    assert!(e.to_string().contains(SHUFFLE_KEY), "{e}");
+    let mut t = full_tensors(&SMALL);
+    t.push((SHUFFLE_KEY.to_string(), vec![2], f32_bytes(&[1.0, 1.0])));
+    let e = import(&safetensors_file(&t)).unwrap_err();
+    assert!(matches!(e, ImportError::Shape { .. }), "{e}");
+    assert!(e.to_string().contains(SHUFFLE_KEY), "{e}");
+
+    // Validating a reference-layout configuration against a marked checkpoint
+    // names the marker as a tensor the network does not have.
+    let mut t = full_tensors(&SMALL);
+    t.push(shuffle_marker(1.0));
+    let ck = from_bytes(&safetensors_file(&t)).unwrap();
+    let e = validate(&ck, &SMALL).unwrap_err();
+    assert!(matches!(e, ImportError::Unexpected { count: 1, .. }), "{e}");
+}
+
+/// A complete `.pt` state dict of `tensors`, each in its own contiguous storage,
+/// as `torch.save(net.state_dict())` writes it.
+fn full_pt(tensors: &[(String, Vec<usize>, Vec<u8>)]) -> Vec<u8> {
+    let keys: Vec<String> = (0..tensors.len()).map(|i| i.to_string()).collect();
+    let sizes: Vec<Vec<u64>> = tensors
+        .iter()
+        .map(|(_, s, _)| s.iter().map(|&d| d as u64).collect())
+        .collect();
+    let strides: Vec<Vec<u64>> = sizes
+        .iter()
+        .map(|s| (0..s.len()).map(|i| s[i + 1..].iter().product()).collect())
+        .collect();
+    let records: Vec<PtTensor<'_>> = tensors
+        .iter()
+        .enumerate()
+        .map(|(i, (name, ..))| PtTensor {
+            name,
+            storage: &keys[i],
+            class: "FloatStorage",
+            numel: sizes[i].iter().product(),
+            offset: 0,
+            size: &sizes[i],
+            stride: &strides[i],
+        })
+        .collect();
+    let pkl = state_dict_pickle(&records);
+    let data: Vec<(&str, &[u8])> = tensors
+        .iter()
+        .enumerate()
+        .map(|(i, (_, _, b))| (keys[i].as_str(), b.as_slice()))
+        .collect();
+    pt_zip(Some(&pkl), &data, Some("little"))
+}
+
+#[test]
+fn shuffle_marker_in_pt_selects_the_pixel_shuffle_layout() {
+    let mut t = full_tensors(&SMALL);
+    let (_, cfg) = import(&full_pt(&t)).unwrap();
+    assert_eq!(cfg.expand_layout, ExpandLayout::Reference);
+    t.push(shuffle_marker(1.0));
+    let (ck, cfg) = import(&full_pt(&t)).unwrap();
+    assert_eq!(cfg, SMALL.with_expand_layout(ExpandLayout::PixelShuffle));
+    assert_eq!(ck.f32(SHUFFLE_KEY), Some(&[1.0f32][..]));
 }

@@ -163,6 +163,46 @@ fn random_checkpoints_convert_and_are_one_model_per_seed() {
 }
 
 #[test]
+fn shuffle_random_checkpoints_convert_to_pixel_shuffle_blobs() {
+    let file = |name: &str| tmp().join(name).to_str().unwrap().to_owned();
+    let out = run(&[
+        "random-checkpoint",
+        "--seed",
+        "7",
+        "--shuffle",
+        "-o",
+        &file("s7.safetensors"),
+    ]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(
+        stdout(&out).contains("pixel-shuffle PatchExpand"),
+        "{}",
+        stdout(&out)
+    );
+    let out = run(&[
+        "convert",
+        &file("s7.safetensors"),
+        "--precision",
+        "f32",
+        "-o",
+        &file("s7.f32.tfg"),
+    ]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(
+        stdout(&out).contains("f32 blob, pixel-shuffle PatchExpand"),
+        "{}",
+        stdout(&out)
+    );
+    let blob =
+        tfgrasp_host::blob::AlignedBlob::read(std::path::Path::new(&file("s7.f32.tfg"))).unwrap();
+    let model = tfgrasp_core::Model::from_bytes(blob.as_bytes()).unwrap();
+    assert_eq!(
+        model.config().expand_layout,
+        tfgrasp_core::ExpandLayout::PixelShuffle
+    );
+}
+
+#[test]
 fn convert_writes_all_precisions() {
     let sizes: Vec<u64> = ["f32", "f16", "int8"]
         .iter()

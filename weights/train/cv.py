@@ -32,8 +32,8 @@ RECIPES = {
     "c24-mix": ["--embed", "24", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
     # The fixes of README "Why the network did not learn": input x10 (folded into the patch
-    # embedding on export) and the pixel-shuffle PatchExpand (scored by pyeval: the engine
-    # runs only the reference layout).
+    # embedding on export) and the pixel-shuffle PatchExpand (scored by pyeval, as train.py
+    # scores every --shuffle run).
     "c24s-cornell": ["--embed", "24", "--steps", "1500", "--bf16", "--input-scale", "10",
                      "--shuffle", "--eval-every", "250"],
     # c24s-cornell without the rotation augmentation (under it the cos/sin heads stay at 0).

@@ -196,7 +196,7 @@ def run(args) -> dict:
         return model.fold_input_scale(net.state_dict(), args.input_scale)
 
     def score(ids):
-        if args.shuffle:  # the Rust engine runs only the reference layout
+        if args.shuffle:  # scored in Python, as every run of this layout so far
             ev = model.TFGrasp(1, args.embed, shuffle=True)
             ev.load_state_dict(exported())
             c, n, _ = pyeval.accuracy(ev, data.load_dir(args.cornell, set(ids)))
