@@ -1085,15 +1085,18 @@ fn fuzz_seeds() -> Vec<(&'static str, Vec<u8>, BlobError)> {
     empty.reseal();
     add("seed-empty-header", &empty);
     // Recipes (see fuzz/fuzz_targets/blob_load.rs): `GEN\0`, precision (0 f32, 1 f16,
-    // 2 int8), input channels (0 depth, 1 RGB, 2 RGB-D).
-    for (name, precision, chans) in [
-        ("seed-recipe-f32-depth", 0u8, 0u8),
-        ("seed-recipe-f16-rgbd", 1, 2),
-        ("seed-recipe-int8-depth", 2, 0),
-        ("seed-recipe-int8-rgb", 2, 1),
+    // 2 int8), input channels (0 depth, 1 RGB, 2 RGB-D), optionally the PatchExpand
+    // layout (1 pixel shuffle).
+    for (name, recipe) in [
+        ("seed-recipe-f32-depth", &[0u8, 0][..]),
+        ("seed-recipe-f16-rgbd", &[1, 2]),
+        ("seed-recipe-int8-depth", &[2, 0]),
+        ("seed-recipe-int8-rgb", &[2, 1]),
+        ("seed-recipe-int8-depth-shuffle", &[2, 0, 1]),
+        ("seed-recipe-f32-depth-shuffle", &[0, 0, 1]),
     ] {
         let mut bytes = b"GEN\0".to_vec();
-        bytes.extend([precision, chans]);
+        bytes.extend(recipe);
         add(name, &AlignedBytes::from_slice(&bytes));
     }
     seeds

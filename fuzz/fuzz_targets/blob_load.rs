@@ -7,8 +7,8 @@
 //! through an engine (when its plan is small).
 //!
 //! A valid blob is at least ~250 KiB (embed 8, int8), too big for a seed, so an input
-//! starting with [`RECIPE`] instead describes one: precision, input channels and a
-//! fixed set of weights for the embed-8 family member. The writer's blob must load,
+//! starting with [`RECIPE`] instead describes one: precision, input channels, PatchExpand
+//! layout and a fixed set of weights for the embed-8 family member. The writer's blob must load,
 //! and the engine must run it to grasps.
 #![no_main]
 
@@ -18,7 +18,7 @@ use tfgrasp_core::config::MAP_PIXELS;
 use tfgrasp_core::network::{tensor_specs, Param};
 use tfgrasp_core::points::POINT_COUNT;
 use tfgrasp_core::postprocess::PostParams;
-use tfgrasp_core::{BlobError, Engine, EngineError, Model, ModelConfig, Plane};
+use tfgrasp_core::{BlobError, Engine, EngineError, ExpandLayout, Model, ModelConfig, Plane};
 use tfgrasp_host::blob::AlignedBlob;
 
 /// Marks an input that describes a blob rather than being one.
@@ -115,11 +115,19 @@ impl Bytes {
 }
 
 /// Byte 0 picks the precision (0 f32, 1 f16, 2 int8), byte 1 the input channels
-/// (0 depth, 1 RGB, 2 RGB-D); the weights (small, finite), int8 scales (positive) and
-/// input come from a fixed stream. Only these nine exact recipes run: each costs a
-/// forward pass, and the fuzzer is to spend its time on the parser.
+/// (0 depth, 1 RGB, 2 RGB-D), an optional byte 2 the PatchExpand layout (0 reference,
+/// 1 pixel shuffle); the weights (small, finite), int8 scales (positive) and input come
+/// from a fixed stream. Only these 27 exact recipes run: each costs a forward pass,
+/// and the fuzzer is to spend its time on the parser.
 fn run_recipe(recipe: &[u8]) {
-    let &[p, c] = recipe else { return };
+    let (p, c, l) = match *recipe {
+        [p, c] => (p, c, 0),
+        [p, c, l] => (p, c, l),
+        _ => return,
+    };
+    let Some(layout) = ExpandLayout::from_byte(l) else {
+        return;
+    };
     let precision = match p {
         0 => Precision::F32,
         1 => Precision::F16,
@@ -132,7 +140,7 @@ fn run_recipe(recipe: &[u8]) {
         2 => 4,
         _ => return,
     };
-    let cfg = ModelConfig::new(in_chans, 8);
+    let cfg = ModelConfig::new(in_chans, 8).with_expand_layout(layout);
     let mut bytes = Bytes(0x9e37_79b9);
 
     enum Owned<H> {
@@ -197,6 +205,7 @@ fn run_recipe(recipe: &[u8]) {
     let blob = AlignedBlob::from_bytes(&out);
     let model = Model::from_bytes(blob.as_bytes()).expect("the writer's blob loads");
     assert_eq!(model.precision(), precision);
+    assert_eq!(*model.config(), cfg);
     run_engine(&model, bytes.u8());
 }
 
