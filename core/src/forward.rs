@@ -52,7 +52,8 @@ pub(crate) struct Ctx<'c, O> {
     pub obs: &'c mut O,
 }
 
-/// Splits `arena` into the given regions, which must be disjoint (in any order).
+/// Splits `arena` into the given regions, which must be disjoint (in any
+/// order); an empty region gets an empty slice wherever its offset is.
 #[inline(always)]
 pub(crate) fn carve<'b, const K: usize>(
     mut arena: &'b mut [u8],
@@ -64,6 +65,9 @@ pub(crate) fn carve<'b, const K: usize>(
     let mut consumed = 0;
     for i in order {
         let region = regions[i];
+        if region.len == 0 {
+            continue;
+        }
         let rest = core::mem::take(&mut arena);
         let (_, rest) = rest.split_at_mut(region.offset - consumed);
         let (mine, rest) = rest.split_at_mut(region.len);
@@ -77,6 +81,10 @@ pub(crate) fn carve<'b, const K: usize>(
 /// A region's bytes as elements (regions are aligned and sized for their type).
 #[inline(always)]
 pub(crate) fn typed<T: bytemuck::Pod>(bytes: &mut [u8]) -> &mut [T] {
+    if bytes.is_empty() {
+        // An empty region's slice need not be aligned for `T`.
+        return &mut [];
+    }
     bytemuck::cast_slice_mut(bytes)
 }
 
@@ -972,7 +980,7 @@ fn patch_embed<N: Numerics, O: Observer>(
     arena: &mut [u8],
     ctx: &mut Ctx<'_, O>,
 ) {
-    let l = &plan.layer;
+    let l = &plan.layers[0];
     let [input, s0, s0_scales, tile_in, tile_out] = carve(
         arena,
         [
@@ -1030,30 +1038,36 @@ fn patch_embed<N: Numerics, O: Observer>(
     }
 }
 
-/// Encoder, bottleneck and decoder, leaving the last decoder block's output in `x`.
+/// The buffers of one step of the network phase: `x` at stage `s`'s size,
+/// the skips `a` and `b` (empty for `None`) and stage `s`'s layer scratch
+/// (which shares bytes with what is not alive then, see [`MemoryPlan`]).
 #[inline(always)]
-fn encoder_decoder<N: Numerics, O: Observer>(
-    net: &Network<'_, N::Weight>,
-    cfg: &ModelConfig,
+fn stage_view<'b, N: Numerics>(
+    arena: &'b mut [u8],
     plan: &MemoryPlan,
-    arena: &mut [u8],
-    ctx: &mut Ctx<'_, O>,
+    s: usize,
+    a: Option<usize>,
+    b: Option<usize>,
+) -> (
+    Tokens<'b, N>,
+    Tokens<'b, N>,
+    Tokens<'b, N>,
+    LayerBufs<'b, N>,
 ) {
-    let l = &plan.layer;
-    let [x, xs, s0, s1, s2, s3, ss0, ss1, ss2, ss3, row, window_in, window_out, qkv, scores, tile_in, tile_out] =
+    let none = Region { offset: 0, len: 0 };
+    let skip = |k: Option<usize>| k.map_or((none, none), |k| (plan.skips[k], plan.skip_scales[k]));
+    let ((xa, xs), (sa, ssa), (sb, ssb)) = (plan.x_at(s), skip(a), skip(b));
+    let l = &plan.layers[s];
+    let [x, xs, sa, ssa, sb, ssb, row, window_in, window_out, qkv, scores, tile_in, tile_out] =
         carve(
             arena,
             [
-                plan.x,
-                plan.x_scales,
-                plan.skips[0],
-                plan.skips[1],
-                plan.skips[2],
-                plan.skips[3],
-                plan.skip_scales[0],
-                plan.skip_scales[1],
-                plan.skip_scales[2],
-                plan.skip_scales[3],
+                xa,
+                xs,
+                sa,
+                ssa,
+                sb,
+                ssb,
                 l.row,
                 l.window_in,
                 l.window_out,
@@ -1063,14 +1077,7 @@ fn encoder_decoder<N: Numerics, O: Observer>(
                 l.tile_out,
             ],
         );
-    let mut x = Tokens::<N>::new(x, xs);
-    let mut skips: [Tokens<'_, N>; STAGES] = [
-        Tokens::new(s0, ss0),
-        Tokens::new(s1, ss1),
-        Tokens::new(s2, ss2),
-        Tokens::new(s3, ss3),
-    ];
-    let mut bufs = LayerBufs::<N> {
+    let bufs = LayerBufs {
         row: typed(row),
         window_in: typed(window_in),
         window_out: typed(window_out),
@@ -1079,7 +1086,23 @@ fn encoder_decoder<N: Numerics, O: Observer>(
         tile_in: typed(tile_in),
         tile_out: typed(tile_out),
     };
+    (
+        Tokens::new(x, xs),
+        Tokens::new(sa, ssa),
+        Tokens::new(sb, ssb),
+        bufs,
+    )
+}
 
+/// Encoder, bottleneck and decoder, leaving the last decoder block's output in `x`.
+#[inline(always)]
+fn encoder_decoder<N: Numerics, O: Observer>(
+    net: &Network<'_, N::Weight>,
+    cfg: &ModelConfig,
+    plan: &MemoryPlan,
+    arena: &mut [u8],
+    ctx: &mut Ctx<'_, O>,
+) {
     // Encoder: skip[s] is the input of stage s.
     for s in 0..STAGES {
         let side = ModelConfig::stage_side(s);
@@ -1088,7 +1111,9 @@ fn encoder_decoder<N: Numerics, O: Observer>(
             dim: cfg.stage_dim(s),
             heads: HEADS[s],
         };
-        x.copy_from(&skips[s], side * side, layout.dim);
+        let next = (s + 1 < STAGES).then_some(s + 1);
+        let (mut x, skip, mut next, mut bufs) = stage_view::<N>(arena, plan, s, Some(s), next);
+        x.copy_from(&skip, side * side, layout.dim);
         for b in 0..BLOCKS_PER_STAGE {
             let stage = Stage::Encoder(s as u8);
             swin_block(
@@ -1109,13 +1134,14 @@ fn encoder_decoder<N: Numerics, O: Observer>(
                 &x,
                 side,
                 layout.dim,
-                &mut skips[s + 1],
+                &mut next,
                 &mut bufs,
             );
         }
         ctx.obs.stage_done(Phase::Encoder(s as u8));
     }
     let deepest = cfg.stage_dim(STAGES - 1);
+    let (mut x, _, _, bufs) = stage_view::<N>(arena, plan, STAGES - 1, None, None);
     norm_tokens(
         ctx,
         &net.norm,
@@ -1138,12 +1164,13 @@ fn encoder_decoder<N: Numerics, O: Observer>(
         let tokens = side * side;
         if i > 0 {
             let step = i as u8;
+            let (mut x, skip, _, mut bufs) = stage_view::<N>(arena, plan, s, Some(s), None);
             concat(
                 ctx,
                 &net.concats[i - 1],
                 step,
                 &mut x,
-                &skips[s],
+                &skip,
                 tokens,
                 layout.dim,
                 &mut bufs,
@@ -1162,6 +1189,8 @@ fn encoder_decoder<N: Numerics, O: Observer>(
             }
         }
         if i + 1 < STAGES {
+            // The expand writes stage s - 1's tokens: that stage's `x` and scratch.
+            let (mut x, _, _, mut bufs) = stage_view::<N>(arena, plan, s - 1, None, None);
             expand(
                 ctx,
                 &net.expands[i],
@@ -1283,22 +1312,22 @@ fn heads<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
 ) {
     let h = &plan.head;
-    let [x, xs, quality, angle, width, tile_out] = carve(
+    // The width plane's tail may lie inside `x` (see [`MemoryPlan`]): one
+    // span holds both, and a group writes width pixels only below the part
+    // of `x` it has not read.
+    let span = Region {
+        offset: plan.width.offset,
+        len: plan.x.end() - plan.width.offset,
+    };
+    let [span, xs, quality, angle, tile_out] = carve(
         arena,
-        [
-            plan.x,
-            plan.x_scales,
-            plan.quality,
-            plan.angle,
-            plan.width,
-            h.tile_out,
-        ],
+        [span, plan.x_scales, plan.quality, plan.angle, h.tile_out],
     );
-    let x = Tokens::<N>::new(x, xs);
+    let x_at = plan.x.offset - plan.width.offset;
     let quality: &mut [N::Quality] = typed(quality);
     let angle: &mut [N::Angle] = typed(angle);
-    let width: &mut [N::Width] = typed(width);
     let c = cfg.embed_dim as usize;
+    let token_bytes = c * core::mem::size_of::<N::Act>();
     // The head tile holds a group's outputs (f32), then its kernel input.
     let (out, tile_in) = tile_out.split_at_mut(HEAD_GROUP * c * 4);
     let (out, tile_in): (&mut [f32], &mut [N::KernelIn]) = (typed(out), typed(tile_in));
@@ -1308,6 +1337,7 @@ fn heads<N: Numerics, O: Observer>(
     let mut start = 0;
     while start < tokens {
         let m = HEAD_GROUP.min(tokens - start);
+        let x = Tokens::<N>::new(&mut span[x_at..], &mut *xs);
         let mut row_scales = [0.0f32; HEAD_GROUP];
         let mut r0 = 0;
         while r0 < m {
@@ -1328,6 +1358,9 @@ fn heads<N: Numerics, O: Observer>(
             );
             r0 += mt;
         }
+        let read = x_at + (start + m) * token_bytes;
+        let width: &mut [N::Width] =
+            typed(&mut span[..read - read % core::mem::size_of::<N::Width>()]);
         for q in 0..16 {
             let out = &mut out[..m * c];
             N::gemm(

@@ -7,7 +7,7 @@
 //! use tfgrasp_core::{blob::Precision, plan::MemoryPlan, ModelConfig};
 //! const PLAN: MemoryPlan = MemoryPlan::new(&ModelConfig::DEPTH_C24, Precision::Int8);
 //! static mut ARENA: [u8; PLAN.arena_bytes()] = [0; PLAN.arena_bytes()];
-//! assert!(PLAN.arena_bytes() <= 320 * 1024);
+//! assert!(PLAN.arena_bytes() <= 256 * 1024);
 //! ```
 //!
 //! Buffers whose lifetimes do not overlap share bytes. A frame goes through
@@ -15,20 +15,39 @@
 //!
 //! 1. **prepare**: the f32 preprocessing plane(s) and the stored network input;
 //! 2. **network**: the residual stream `x`, the four skip tensors and the layer
-//!    scratch (one attention window, one head's q/k/v, a tile of MLP rows);
+//!    scratch (one attention window, one head's q/k/v, a tile of MLP rows),
+//!    one scratch per stage;
 //! 3. **heads**: `x` (read token by token), the three output planes and a small
 //!    tile scratch; the final x4 expand, its LayerNorm and the heads run fused
 //!    per token, so the 224x224xC tensor never exists;
 //! 4. **post-processing**: the output planes only (the quality blur is in place).
 //!
+//! Regions are placed first fit, each clear of the regions alive with it:
+//!
+//! - `x` starts inside the width plane: the heads read `x` in token order and
+//!   write the planes in token (or token-row) order, each token's 16 pixels
+//!   taking fewer width-plane bytes than the token's row of `x`, so a width
+//!   pixel is written only where `x` was already read ([`MemoryPlan::new`]
+//!   keeps one token row of pixels as margin);
+//! - skip 1 (and 2, 3 where they fit) lie beside `skip0`, outside `x`;
+//! - stage 0's scratch is clear of `x`, `skip0` and `skip1` (patch merging
+//!   writes `skip1` while it runs) but shares bytes with skips 2 and 3, which
+//!   are not alive in stage 0;
+//! - the scratch of stages 1-3 lies in the part of `x` that the smaller
+//!   residual stream of those stages leaves unused ([`MemoryPlan::x_at`]).
+//!
 //! ```text
-//! network: | x | x scales | skip0..3 | skip scales | layer scratch |
-//! heads:   | x | x scales | quality | angle | width | head scratch |
-//! prepare: | input | preprocessing planes |   (input inside x when it fits)
+//! heads:   | quality | angle | width |          (x overlaps width's tail)
+//!                                | x | x scales | head tile |
+//! network: | skip0 | skip1 | skip2 | x (stage 1-3 scratch in its unused part) | skip3 |
+//!                          | stage 0 scratch (over skip2, skip3)             |
+//! prepare: | f32 preprocessing planes | input |
 //! ```
 
 use crate::blob::Precision;
-use crate::config::{ModelConfig, GRID, IMAGE_SIZE, MAP_PIXELS, MLP_RATIO, STAGES, WINDOW_TOKENS};
+use crate::config::{
+    ModelConfig, GRID, IMAGE_SIZE, MAP_PIXELS, MLP_RATIO, PATCH_SIZE, STAGES, WINDOW_TOKENS,
+};
 
 /// Alignment of every region (enough for f32 and SIMD loads).
 pub const REGION_ALIGN: usize = 16;
@@ -56,6 +75,11 @@ impl Region {
 
     const fn then(&self, len: usize) -> Self {
         Self::at(align(self.end()), len)
+    }
+
+    /// Whether the two regions share a byte (empty regions share none).
+    pub const fn overlaps(&self, other: &Region) -> bool {
+        self.len > 0 && other.len > 0 && self.offset < other.end() && other.offset < self.end()
     }
 }
 
@@ -100,10 +124,10 @@ impl ElementSizes {
     }
 }
 
-/// The layer scratch of the network phase.
+/// The layer scratch of the network phase (one per stage, sized for its width).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct LayerScratch {
-    /// One token's f32 row (LayerNorm input, gathered merge row).
+    /// One token's f32 row (attention output rebuilt for observers, bottleneck LayerNorm).
     pub row: Region,
     /// The LayerNorm'd tokens of one attention window, kernel input type.
     pub window_in: Region,
@@ -115,18 +139,41 @@ pub struct LayerScratch {
     pub scores: Region,
     /// A tile of kernel-input rows.
     pub tile_in: Region,
-    /// A tile of f32 kernel-output rows.
+    /// A tile of f32 kernel-output rows (also a window's keys before they are transposed).
     pub tile_out: Region,
+}
+
+impl LayerScratch {
+    /// The seven regions, in field order.
+    pub const fn regions(&self) -> [Region; 7] {
+        [
+            self.row,
+            self.window_in,
+            self.window_out,
+            self.qkv,
+            self.scores,
+            self.tile_in,
+            self.tile_out,
+        ]
+    }
+
+    /// Bytes of the seven regions.
+    pub const fn bytes(&self) -> usize {
+        let r = self.regions();
+        let mut total = 0;
+        let mut i = 0;
+        while i < r.len() {
+            total += r[i].len;
+            i += 1;
+        }
+        total
+    }
 }
 
 /// Scratch of the fused final expand and heads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct HeadScratch {
-    /// One f32 row of C channels.
-    pub row: Region,
-    /// A tile of `x` rows in kernel-input type.
-    pub tile_in: Region,
-    /// A tile of 16C-wide f32 outputs.
+    /// A group's f32 expand outputs, then its kernel-input rows.
     pub tile_out: Region,
 }
 
@@ -143,8 +190,9 @@ pub struct MemoryPlan {
     pub skips: [Region; STAGES],
     /// Per-token scales of the skips (int8; empty otherwise).
     pub skip_scales: [Region; STAGES],
-    /// Layer scratch of the network phase.
-    pub layer: LayerScratch,
+    /// Layer scratch of the network phase, per stage (stage 0's also serves
+    /// the patch embedding).
+    pub layers: [LayerScratch; STAGES],
     /// The stored network input, `C_in x 224 x 224` activations.
     pub input: Region,
     /// f32 preprocessing planes (one for depth, three for RGB).
@@ -153,10 +201,12 @@ pub struct MemoryPlan {
     pub quality: Region,
     /// Angle output plane.
     pub angle: Region,
-    /// Width output plane.
+    /// Width output plane (its tail may lie inside `x`, see the module docs).
     pub width: Region,
     /// Scratch of the fused heads.
     pub head: HeadScratch,
+    /// Embedding width (the residual stream of stage `s` has `embed_dim << s` channels).
+    embed_dim: usize,
 }
 
 const fn align(x: usize) -> usize {
@@ -171,73 +221,237 @@ const fn max(a: usize, b: usize) -> usize {
     }
 }
 
+/// Most regions a placement has to stay clear of.
+const MAX_TAKEN: usize = 24;
+
+/// The regions a placement must stay clear of (those alive with it).
+#[derive(Clone, Copy)]
+struct Taken {
+    list: [Region; MAX_TAKEN],
+    len: usize,
+}
+
+impl Taken {
+    const NONE: Self = Self {
+        list: [Region::at(0, 0); MAX_TAKEN],
+        len: 0,
+    };
+
+    const fn with(mut self, r: Region) -> Self {
+        self.list[self.len] = r;
+        self.len += 1;
+        self
+    }
+
+    const fn clear(&self, r: Region) -> bool {
+        let mut i = 0;
+        while i < self.len {
+            if r.overlaps(&self.list[i]) {
+                return false;
+            }
+            i += 1;
+        }
+        true
+    }
+
+    /// `len` bytes at the lowest aligned offset (0 or the end of a taken
+    /// region) where they are clear of every taken region.
+    const fn place(&self, len: usize) -> Region {
+        if len == 0 {
+            return Region::at(0, 0);
+        }
+        let mut best = usize::MAX;
+        let mut i = 0;
+        while i <= self.len {
+            let offset = if i == 0 {
+                0
+            } else {
+                align(self.list[i - 1].end())
+            };
+            if offset < best && self.clear(Region::at(offset, len)) {
+                best = offset;
+            }
+            i += 1;
+        }
+        Region::at(best, len)
+    }
+}
+
+/// Places stage `s`'s layer scratch clear of `taken`, largest region first;
+/// the two tiles (used by the patch embedding at stage 0) also clear of `tiles_clear_of`.
+const fn layer_scratch(
+    cfg: &ModelConfig,
+    s: usize,
+    sizes: &ElementSizes,
+    taken: Taken,
+    tiles_clear_of: Region,
+) -> LayerScratch {
+    let d = cfg.stage_dim(s);
+    let hd = cfg.head_dim();
+    let ki = sizes.kernel_input;
+    let patch_k = cfg.input_channels() * PATCH_SIZE * PATCH_SIZE;
+    let lens = [
+        d * 4,
+        WINDOW_TOKENS * d * ki,
+        WINDOW_TOKENS * d * ki,
+        3 * WINDOW_TOKENS * hd * 4,
+        WINDOW_TOKENS * WINDOW_TOKENS * 4,
+        TILE_ROWS * max(MLP_RATIO * d, patch_k) * ki,
+        max(TILE_ROWS * MLP_RATIO * d * 4, WINDOW_TOKENS * hd * 4),
+    ];
+    // Indices by decreasing length (selection sort; ties in field order).
+    let mut order = [0, 1, 2, 3, 4, 5, 6];
+    let mut i = 0;
+    while i < order.len() {
+        let mut j = i + 1;
+        while j < order.len() {
+            if lens[order[j]] > lens[order[i]] {
+                let t = order[i];
+                order[i] = order[j];
+                order[j] = t;
+            }
+            j += 1;
+        }
+        i += 1;
+    }
+    let mut placed = [Region::at(0, 0); 7];
+    let mut taken = taken;
+    let mut i = 0;
+    while i < order.len() {
+        let k = order[i];
+        let avoid = if k >= 5 {
+            taken.with(tiles_clear_of)
+        } else {
+            taken
+        };
+        placed[k] = avoid.place(lens[k]);
+        taken = taken.with(placed[k]);
+        i += 1;
+    }
+    LayerScratch {
+        row: placed[0],
+        window_in: placed[1],
+        window_out: placed[2],
+        qkv: placed[3],
+        scores: placed[4],
+        tile_in: placed[5],
+        tile_out: placed[6],
+    }
+}
+
 impl MemoryPlan {
     /// The plan for `cfg` at `precision`.
     pub const fn new(cfg: &ModelConfig, precision: Precision) -> Self {
         let s = ElementSizes::of(precision);
         let c = cfg.embed_dim as usize;
         let tokens = GRID * GRID;
-        let deepest = cfg.stage_dim(STAGES - 1);
-        let widest_hidden = MLP_RATIO * deepest;
-        let x = Region::at(0, tokens * c * s.activation);
-        let x_scales = x.then(tokens * s.token_scale);
-        let skip0 = x_scales.then(tokens * c * s.activation);
-        let skip1 = skip0.then(tokens * c / 2 * s.activation);
-        let skip2 = skip1.then(tokens * c / 4 * s.activation);
-        let skip3 = skip2.then(tokens * c / 8 * s.activation);
-        let scales0 = skip3.then(tokens * s.token_scale);
-        let scales1 = scales0.then(tokens / 4 * s.token_scale);
-        let scales2 = scales1.then(tokens / 16 * s.token_scale);
-        let scales3 = scales2.then(tokens / 64 * s.token_scale);
-        let row = scales3.then(16 * c * 4);
-        let window_in = row.then(WINDOW_TOKENS * deepest * s.kernel_input);
-        let window_out = window_in.then(WINDOW_TOKENS * deepest * s.kernel_input);
-        let qkv = window_out.then(3 * WINDOW_TOKENS * cfg.head_dim() * 4);
-        let scores = qkv.then(WINDOW_TOKENS * WINDOW_TOKENS * 4);
-        let tile_in = scores.then(TILE_ROWS * widest_hidden * s.kernel_input);
-        let tile_out = tile_in.then(TILE_ROWS * widest_hidden * 4);
 
-        let quality = x_scales.then(MAP_PIXELS * s.quality);
+        // Heads phase. The heads write a token's 16 pixels (at most one token
+        // row of pixels ahead, 16 * GRID, in a row-major plane) after reading
+        // it; where a token's width pixels take no more bytes than its row
+        // of `x`, `x` can start that margin past the width plane's start.
+        let quality = Region::at(0, MAP_PIXELS * s.quality);
         let angle = quality.then(MAP_PIXELS * s.angle);
         let width = angle.then(MAP_PIXELS * s.width);
-        let head_row = width.then(c * 4);
-        let head_in = head_row.then(TILE_ROWS * c * s.kernel_input);
-        let head_out = head_in.then(TILE_ROWS * 16 * c * 4);
-
-        let input_len = cfg.input_channels() * IMAGE_SIZE * IMAGE_SIZE * s.activation;
-        let input = if input_len <= x.len {
-            Region::at(0, input_len)
+        let x_offset = if 16 * s.width <= c * s.activation {
+            align(width.offset + 16 * GRID * s.width)
         } else {
-            Region::at(align(max(tile_out.end(), head_out.end())), input_len)
+            align(width.end())
         };
+        let x = Region::at(x_offset, tokens * c * s.activation);
+        let x_scales = x.then(tokens * s.token_scale);
+        let head_tile = Taken::NONE
+            .with(quality)
+            .with(angle)
+            .with(width)
+            .with(x)
+            .with(x_scales)
+            .place(TILE_ROWS * 16 * c * 4);
+
+        // Network phase: the skips stay clear of `x` and of each other.
+        let mut skips = [Region::at(0, 0); STAGES];
+        let mut skip_scales = [Region::at(0, 0); STAGES];
+        let mut taken = Taken::NONE.with(x).with(x_scales);
+        let mut i = 0;
+        while i < STAGES {
+            let side = ModelConfig::stage_side(i);
+            skips[i] = taken.place(side * side * cfg.stage_dim(i) * s.activation);
+            taken = taken.with(skips[i]);
+            skip_scales[i] = taken.place(side * side * s.token_scale);
+            taken = taken.with(skip_scales[i]);
+            i += 1;
+        }
+
+        // Prepare phase: the planes, then the input clear of them and of
+        // `skip0`, which the patch embedding writes while it reads the input.
         let prepare_planes = if cfg.input_channels() == 1 { 1 } else { 3 };
-        let prepare = input.then(prepare_planes * MAP_PIXELS * 4);
+        let prepare = Region::at(0, prepare_planes * MAP_PIXELS * 4);
+        let input = Taken::NONE
+            .with(prepare)
+            .with(skips[0])
+            .with(skip_scales[0])
+            .place(cfg.input_channels() * IMAGE_SIZE * IMAGE_SIZE * s.activation);
+
+        // Layer scratch: stage 0 beside the whole `x`, skip0 and skip1;
+        // stage s >= 1 beside `x` at stage s's size and skips 0..=s+1.
+        let stage0 = Taken::NONE
+            .with(x)
+            .with(x_scales)
+            .with(skips[0])
+            .with(skip_scales[0])
+            .with(skips[1])
+            .with(skip_scales[1]);
+        let mut layers = [layer_scratch(cfg, 0, &s, stage0, input); STAGES];
+        let mut st = 1;
+        while st < STAGES {
+            let (xa, xs) = Self::live_x(x, x_scales, c, &s, st);
+            let mut taken = Taken::NONE.with(xa).with(xs);
+            let mut k = 0;
+            while k <= st + 1 && k < STAGES {
+                taken = taken.with(skips[k]).with(skip_scales[k]);
+                k += 1;
+            }
+            layers[st] = layer_scratch(cfg, st, &s, taken, Region::at(0, 0));
+            st += 1;
+        }
         Self {
             sizes: s,
             x,
             x_scales,
-            skips: [skip0, skip1, skip2, skip3],
-            skip_scales: [scales0, scales1, scales2, scales3],
-            layer: LayerScratch {
-                row,
-                window_in,
-                window_out,
-                qkv,
-                scores,
-                tile_in,
-                tile_out,
-            },
+            skips,
+            skip_scales,
+            layers,
             input,
             prepare,
             quality,
             angle,
             width,
             head: HeadScratch {
-                row: head_row,
-                tile_in: head_in,
-                tile_out: head_out,
+                tile_out: head_tile,
             },
+            embed_dim: c,
         }
+    }
+
+    const fn live_x(
+        x: Region,
+        x_scales: Region,
+        c: usize,
+        s: &ElementSizes,
+        stage: usize,
+    ) -> (Region, Region) {
+        let side = ModelConfig::stage_side(stage);
+        let tokens = side * side;
+        (
+            Region::at(x.offset, tokens * (c << stage) * s.activation),
+            Region::at(x_scales.offset, tokens * s.token_scale),
+        )
+    }
+
+    /// The part of `x` and of its scales that the residual stream of stage
+    /// `stage` occupies (its prefix); stage `stage`'s scratch may use the rest.
+    pub const fn x_at(&self, stage: usize) -> (Region, Region) {
+        Self::live_x(self.x, self.x_scales, self.embed_dim, &self.sizes, stage)
     }
 
     /// Bytes the phases need, from the aligned arena start.
@@ -253,14 +467,29 @@ impl MemoryPlan {
         self.working_bytes() + REGION_ALIGN - 1
     }
 
-    /// Peak of the network phase: residual stream, skips and layer scratch.
+    /// Extent of the network phase: residual stream, skips and every stage's layer scratch.
     pub const fn network_bytes(&self) -> usize {
-        self.layer.tile_out.end()
+        let mut end = max(self.x.end(), self.x_scales.end());
+        let mut i = 0;
+        while i < STAGES {
+            end = max(end, max(self.skips[i].end(), self.skip_scales[i].end()));
+            let r = self.layers[i].regions();
+            let mut j = 0;
+            while j < r.len() {
+                end = max(end, r[j].end());
+                j += 1;
+            }
+            i += 1;
+        }
+        end
     }
 
-    /// Peak of the heads phase: residual stream, output planes and head scratch.
+    /// Extent of the heads phase: residual stream, output planes and head scratch.
     pub const fn head_bytes(&self) -> usize {
-        self.head.tile_out.end()
+        max(
+            max(self.x_scales.end(), self.width.end()),
+            self.head.tile_out.end(),
+        )
     }
 
     /// Bytes of the three output planes (all that post-processing uses).
@@ -268,16 +497,31 @@ impl MemoryPlan {
         self.width.end() - self.quality.offset
     }
 
+    /// Bytes the width plane and `x` share in the heads phase.
+    pub const fn heads_overlap_bytes(&self) -> usize {
+        if self.x.offset < self.width.end() {
+            self.width.end() - self.x.offset
+        } else {
+            0
+        }
+    }
+
     /// What each phase of a frame holds, in bytes: `(phase, buffer, bytes)`.
-    /// The arena is the largest phase total ([`MemoryPlan::working_bytes`]).
-    pub fn breakdown(&self) -> [(&'static str, &'static str, usize); 12] {
+    /// The arena is the largest phase extent ([`MemoryPlan::working_bytes`]);
+    /// regions of one phase may share bytes where their lifetimes allow (see
+    /// the module docs), so a phase's entries can add up to more than its extent.
+    pub fn breakdown(&self) -> [(&'static str, &'static str, usize); 14] {
         let skips: usize = self.skips.iter().map(|r| r.len).sum();
         let skip_scales: usize = self.skip_scales.iter().map(|r| r.len).sum();
-        let l = &self.layer;
-        let h = &self.head;
+        let (x1, xs1) = self.x_at(1);
         [
             ("prepare", "network input", self.input.len),
             ("prepare", "f32 preprocessing planes", self.prepare.len),
+            (
+                "prepare",
+                "phase extent",
+                self.input.end().max(self.prepare.end()),
+            ),
             (
                 "network",
                 "residual stream x (+ token scales)",
@@ -290,15 +534,20 @@ impl MemoryPlan {
             ),
             (
                 "network",
-                "attention window (tokens in/out, one head's q/k/v, scores)",
-                l.window_in.len + l.window_out.len + l.qkv.len + l.scores.len,
+                "stage 0 layer scratch (over skips 2-3, dead then)",
+                self.layers[0].bytes(),
             ),
             (
                 "network",
-                "token tile (row, tile in/out)",
-                l.row.len + l.tile_in.len + l.tile_out.len,
+                "stage 1 residual stream (its scratch in the rest of x)",
+                x1.len + xs1.len,
             ),
-            ("network", "phase peak", self.network_bytes()),
+            (
+                "network",
+                "stage 3 layer scratch (in the rest of x)",
+                self.layers[STAGES - 1].bytes(),
+            ),
+            ("network", "phase extent", self.network_bytes()),
             (
                 "heads",
                 "residual stream x (+ token scales)",
@@ -311,15 +560,11 @@ impl MemoryPlan {
             ),
             (
                 "heads",
-                "head tile (row, tile in/out)",
-                h.row.len + h.tile_in.len + h.tile_out.len,
+                "width plane bytes inside x (written after read)",
+                self.heads_overlap_bytes(),
             ),
-            ("heads", "phase peak", self.head_bytes()),
-            (
-                "post-processing",
-                "output planes (blurred in place)",
-                self.map_bytes(),
-            ),
+            ("heads", "head tile", self.head.tile_out.len),
+            ("heads", "phase extent", self.head_bytes()),
         ]
     }
 }
@@ -327,37 +572,30 @@ impl MemoryPlan {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::format;
 
-    fn regions(p: &MemoryPlan) -> [Region; 22] {
-        let l = &p.layer;
-        [
-            p.x,
-            p.x_scales,
-            p.skips[0],
-            p.skips[1],
-            p.skips[2],
-            p.skips[3],
-            p.skip_scales[0],
-            p.skip_scales[1],
-            p.skip_scales[2],
-            p.skip_scales[3],
-            l.row,
-            l.window_in,
-            l.window_out,
-            l.qkv,
-            l.scores,
-            l.tile_in,
-            l.tile_out,
-            p.quality,
-            p.angle,
-            p.width,
-            p.input,
-            p.prepare,
-        ]
+    fn all_clear(regions: &[Region], what: &str) {
+        for (i, a) in regions.iter().enumerate() {
+            for (j, b) in regions.iter().enumerate().skip(i + 1) {
+                assert!(!a.overlaps(b), "{what}: {i} {a:?} and {j} {b:?} overlap");
+            }
+        }
     }
 
-    fn disjoint(a: Region, b: Region) -> bool {
-        a.end() <= b.offset || b.end() <= a.offset
+    fn plans() -> impl Iterator<Item = (ModelConfig, Precision, MemoryPlan)> {
+        [
+            ModelConfig::DEPTH_C48,
+            ModelConfig::DEPTH_C24,
+            ModelConfig::RGBD_C24,
+            ModelConfig::RGBD_C48,
+            ModelConfig::new(1, 8),
+        ]
+        .into_iter()
+        .flat_map(|cfg| {
+            [Precision::F32, Precision::F16, Precision::Int8]
+                .into_iter()
+                .map(move |p| (cfg, p, MemoryPlan::new(&cfg, p)))
+        })
     }
 
     #[test]
@@ -365,56 +603,85 @@ mod tests {
         let c48 = MemoryPlan::new(&ModelConfig::DEPTH_C48, Precision::Int8);
         let c24 = MemoryPlan::new(&ModelConfig::DEPTH_C24, Precision::Int8);
         assert!(c48.working_bytes() <= 640 * 1024, "{}", c48.working_bytes());
-        assert!(c24.working_bytes() <= 320 * 1024, "{}", c24.working_bytes());
+        assert!(c24.working_bytes() <= 256 * 1024, "{}", c24.working_bytes());
+        assert!(c24.arena_bytes() <= 256 * 1024, "{}", c24.arena_bytes());
     }
 
+    /// Every set of buffers that the forward pass uses at the same time.
     #[test]
     fn buffers_live_at_the_same_time_do_not_overlap() {
-        for cfg in [
-            ModelConfig::DEPTH_C48,
-            ModelConfig::DEPTH_C24,
-            ModelConfig::RGBD_C24,
-        ] {
-            for precision in [Precision::F32, Precision::F16, Precision::Int8] {
-                let p = MemoryPlan::new(&cfg, precision);
-                let r = regions(&p);
-                // Network phase: x, skips and layer scratch.
-                for i in 0..17 {
-                    for j in i + 1..17 {
-                        assert!(disjoint(r[i], r[j]), "{i} {j} {precision:?}");
-                    }
-                }
-                // Heads phase: x, planes, head scratch.
-                let heads = [
-                    p.x,
-                    p.x_scales,
-                    p.quality,
-                    p.angle,
-                    p.width,
-                    p.head.row,
-                    p.head.tile_in,
-                    p.head.tile_out,
-                ];
-                for i in 0..heads.len() {
-                    for j in i + 1..heads.len() {
-                        assert!(disjoint(heads[i], heads[j]));
-                    }
-                }
-                // Patch embedding: input, skip0 and layer scratch.
-                for other in [
+        for (cfg, precision, p) in plans() {
+            let what = format!("{cfg:?} {precision:?}");
+            let skips = |upto: usize| {
+                (0..=upto.min(STAGES - 1))
+                    .flat_map(|k| [p.skips[k], p.skip_scales[k]])
+                    .collect::<std::vec::Vec<_>>()
+            };
+            // Prepare, and the patch embedding.
+            all_clear(&[p.input, p.prepare], &what);
+            all_clear(
+                &[
+                    p.input,
                     p.skips[0],
                     p.skip_scales[0],
-                    p.layer.row,
-                    p.layer.tile_in,
-                    p.layer.tile_out,
-                ] {
-                    assert!(disjoint(p.input, other));
+                    p.layers[0].tile_in,
+                    p.layers[0].tile_out,
+                ],
+                &what,
+            );
+            // Encoder stage s (blocks, then merging into skip s+1) and decoder
+            // stage s (concat with skip s, blocks; the expand into stage s
+            // from s+1 uses stage s's scratch): x at stage s's size, the skips
+            // alive then, stage s's scratch.
+            for s in 0..STAGES {
+                let (xa, xs) = p.x_at(s);
+                let mut live = std::vec![xa, xs];
+                live.extend(skips(s + 1));
+                live.extend(p.layers[s].regions());
+                all_clear(&live, &format!("{what} stage {s}"));
+                assert!(xa.len <= p.x.len && xs.len <= p.x_scales.len);
+            }
+            // All skips are alive together at the bottleneck.
+            let mut live = std::vec![p.x, p.x_scales];
+            live.extend(skips(STAGES - 1));
+            all_clear(&live, &what);
+            // Heads: x, the quality and angle planes, the head tile; the
+            // width plane as below.
+            all_clear(
+                &[p.x, p.x_scales, p.quality, p.angle, p.head.tile_out],
+                &what,
+            );
+            all_clear(&[p.width, p.x_scales, p.head.tile_out], &what);
+            // The width pixels of tokens before t (plus one token row) lie
+            // before the part of x still to be read, for every t (both sides
+            // are linear in t, so the two ends suffice).
+            let c = cfg.embed_dim as usize;
+            if p.width.overlaps(&p.x) {
+                for t in [0, GRID * GRID] {
+                    let written = p.width.offset + 16 * (t + GRID) * p.sizes.width;
+                    let unread = p.x.offset + t * c * p.sizes.activation;
+                    assert!(written.min(p.width.end()) <= unread, "{what}: t {t}");
                 }
-                assert!(disjoint(p.input, p.prepare));
-                for region in r {
-                    assert_eq!(region.offset % REGION_ALIGN, 0);
-                    assert!(region.end() <= p.working_bytes());
-                }
+            }
+            // Post-processing.
+            all_clear(&[p.quality, p.angle, p.width], &what);
+            let mut every = std::vec![
+                p.x,
+                p.x_scales,
+                p.input,
+                p.prepare,
+                p.quality,
+                p.angle,
+                p.width,
+                p.head.tile_out
+            ];
+            every.extend(skips(STAGES - 1));
+            for l in &p.layers {
+                every.extend(l.regions());
+            }
+            for region in every {
+                assert_eq!(region.offset % REGION_ALIGN, 0, "{what}");
+                assert!(region.end() <= p.working_bytes(), "{what}");
             }
         }
     }
