@@ -418,40 +418,45 @@ fn window_head<N: Numerics>(
             _ => scores_block::<1>(blk, h, heads, hd, region, q, kt, scores, t1),
         };
     }
-    // out = P v into q's space, blocks of rows by columns.
+    // out = P v into q's space (`scores` holds P transposed), blocks of rows by columns.
     let p = &scores[..n * n];
-    let mut t = 0;
-    while t < n {
-        let rows = PV_ROWS.min(n - t);
-        let mut j = 0;
-        while j < hd {
-            j += match (rows, hd - j) {
-                (PV_ROWS, 16..) => pv_block::<PV_ROWS, 16>(p, v, q, t, j, hd),
-                (PV_ROWS, 8..) => pv_block::<PV_ROWS, 8>(p, v, q, t, j, hd),
-                (PV_ROWS, _) => pv_block::<PV_ROWS, 1>(p, v, q, t, j, hd),
-                (_, 16..) => pv_block::<1, 16>(p, v, q, t, j, hd),
-                (_, 8..) => pv_block::<1, 8>(p, v, q, t, j, hd),
-                _ => pv_block::<1, 1>(p, v, q, t, j, hd),
-            };
+    if !(cfg!(tfgrasp_arm_fpu) && crate::kernels::window::pv(p, v, hd, q)) {
+        let mut t = 0;
+        while t < n {
+            let rows = PV_ROWS.min(n - t);
+            let mut j = 0;
+            while j < hd {
+                j += match (rows, hd - j) {
+                    (PV_ROWS, 16..) => pv_block::<PV_ROWS, 16>(p, v, q, t, j, hd),
+                    (PV_ROWS, 8..) => pv_block::<PV_ROWS, 8>(p, v, q, t, j, hd),
+                    (PV_ROWS, _) => pv_block::<PV_ROWS, 1>(p, v, q, t, j, hd),
+                    (_, 16..) => pv_block::<1, 16>(p, v, q, t, j, hd),
+                    (_, 8..) => pv_block::<1, 8>(p, v, q, t, j, hd),
+                    _ => pv_block::<1, 1>(p, v, q, t, j, hd),
+                };
+            }
+            t += rows;
         }
-        for r in t..t + rows {
-            kernel_row::<N>(
-                &q[r * hd..][..hd],
-                inv_att,
-                &mut window_out[r * dim + h * hd..][..hd],
-            );
-        }
-        t += rows;
+    }
+    for r in 0..n {
+        kernel_row::<N>(
+            &q[r * hd..][..hd],
+            inv_att,
+            &mut window_out[r * dim + h * hd..][..hd],
+        );
     }
 }
 
-/// Query rows per block of [`scores_block`].
-const QK_ROWS: usize = 4;
+/// Query rows per block of [`scores_block`] (3 for the Arm FPU's register
+/// tile, [`crate::kernels::window`]; rows are independent, so the bits do
+/// not depend on it).
+const QK_ROWS: usize = if cfg!(tfgrasp_arm_fpu) { 3 } else { 4 };
 /// Rows per block of [`pv_block`].
 const PV_ROWS: usize = 4;
 
 /// Softmax rows `t1..t1 + R` of a head's scores (`q` is `49 x hd`, `kt` is
-/// `hd x 49`) into `scores` (`49 x 49`); returns `R`. Each score is the
+/// `hd x 49`) into columns `t1..t1 + R` of `scores` (`49 x 49`, P
+/// transposed, as the products' tiles read it); returns `R`. Each score is the
 /// sequential sum over `hd`, each row's softmax the same operations as for
 /// a single row; the block only interleaves the rows' independent work.
 #[allow(clippy::too_many_arguments)]
@@ -469,12 +474,19 @@ fn scores_block<const R: usize>(
 ) -> usize {
     let n = WINDOW_TOKENS;
     let mut acc = [[0.0f32; WINDOW_TOKENS]; R];
-    for d in 0..hd {
-        let kr = &kt[d * n..][..n];
-        for (r, acc) in acc.iter_mut().enumerate() {
-            let qd = q[(t1 + r) * hd + d];
-            for (a, kv) in acc.iter_mut().zip(kr) {
-                *a += qd * kv;
+    let tiled = cfg!(tfgrasp_arm_fpu)
+        && match <&mut [[f32; WINDOW_TOKENS]; 3]>::try_from(&mut acc[..]) {
+            Ok(acc) => crate::kernels::window::scores_3(&q[t1 * hd..], kt, hd, acc),
+            Err(_) => false,
+        };
+    if !tiled {
+        for d in 0..hd {
+            let kr = &kt[d * n..][..n];
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let qd = q[(t1 + r) * hd + d];
+                for (a, kv) in acc.iter_mut().zip(kr) {
+                    *a += qd * kv;
+                }
             }
         }
     }
@@ -499,15 +511,16 @@ fn scores_block<const R: usize>(
         }
         *inv_sum = 1.0 / sum_by(n, |i| acc[i]);
     }
+    // P transposed: column t1 + r holds row t1 + r's weights.
     for (r, (acc, inv_sum)) in acc.iter().zip(inv_sum).enumerate() {
-        for (l, a) in scores[(t1 + r) * n..][..n].iter_mut().zip(acc) {
-            *l = a * inv_sum;
+        for (t2, a) in acc.iter().enumerate() {
+            scores[t2 * n + t1 + r] = a * inv_sum;
         }
     }
     R
 }
 
-/// Rows `t..t + R`, columns `j..j + L` of `P v` (`p` is `49 x 49`, `v` is
+/// Rows `t..t + R`, columns `j..j + L` of `P v` (`p` is P transposed, `49 x 49`; `v` is
 /// `49 x hd`) into `out` (`49 x hd`); returns `L`. Each element is the
 /// sequential sum over the 49 keys; the block only shares loads between them.
 #[inline(always)]
@@ -524,7 +537,7 @@ fn pv_block<const R: usize, const L: usize>(
     for t2 in 0..n {
         let vr: &[f32; L] = v[t2 * hd + j..][..L].try_into().unwrap_or(&[0.0; L]);
         for r in 0..R {
-            let pv = p[(t + r) * n + t2];
+            let pv = p[t2 * n + t + r];
             for l in 0..L {
                 acc[r][l] += pv * vr[l];
             }

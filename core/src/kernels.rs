@@ -1173,6 +1173,87 @@ mod arm_dsp {
         }
     }
 
+    /// The f32 epilogue of a block of 4 rows: `out[r * n + j] (+)= sums[j][r]
+    /// as f32 * (sr[r] * ws[j])` for the `sums.len()` columns `j` (the
+    /// portable kernel's operations; on a hard-float target as assembly, 4
+    /// rows a column: one `VLDM` of the 4 sums, 4 `VCVT`, 8 `VMUL`, 4 stores).
+    #[inline(always)]
+    fn epilogue4(
+        sums: &[[i32; ROWS]],
+        ws: &[f32],
+        sr: [f32; ROWS],
+        out: &mut [f32],
+        n: usize,
+        acc: bool,
+    ) {
+        let cols = sums.len().min(ws.len());
+        #[cfg(tfgrasp_arm_fpu)]
+        if cols > 0 && out.len() >= (ROWS - 1) * n + cols {
+            let o = out.as_mut_ptr();
+            macro_rules! columns {
+                ($($acc:literal)?) => {
+                    // SAFETY: `cols >= 1` columns: sums[..cols] (4 i32 each)
+                    // and ws[..cols] are readable, out[r * n..][..cols] for
+                    // r < 4 writable (checked above); sr is 4 floats on the
+                    // stack. d0-d9 are declared clobbered; no stack use.
+                    unsafe {
+                        core::arch::asm!(
+                            "vldm {sr}, {{s16-s19}}",
+                            "2:",
+                            "vldmia {d}!, {{s0-s3}}",
+                            "vldmia {w}!, {{s4}}",
+                            "vcvt.f32.s32 s0, s0",
+                            "vcvt.f32.s32 s1, s1",
+                            "vcvt.f32.s32 s2, s2",
+                            "vcvt.f32.s32 s3, s3",
+                            "vmul.f32 s8, s16, s4",
+                            "vmul.f32 s9, s17, s4",
+                            "vmul.f32 s10, s18, s4",
+                            "vmul.f32 s11, s19, s4",
+                            "vmul.f32 s0, s0, s8",
+                            "vmul.f32 s1, s1, s9",
+                            "vmul.f32 s2, s2, s10",
+                            "vmul.f32 s3, s3, s11",
+                            $($acc,)?
+                            "vstmia {o0}!, {{s0}}",
+                            "vstmia {o1}!, {{s1}}",
+                            "vstmia {o2}!, {{s2}}",
+                            "vstmia {o3}!, {{s3}}",
+                            "subs {n}, {n}, #1",
+                            "bne 2b",
+                            sr = in(reg) sr.as_ptr(),
+                            d = inout(reg) sums.as_ptr() => _,
+                            w = inout(reg) ws.as_ptr() => _,
+                            o0 = inout(reg) o => _,
+                            o1 = inout(reg) o.add(n) => _,
+                            o2 = inout(reg) o.add(2 * n) => _,
+                            o3 = inout(reg) o.add(3 * n) => _,
+                            n = inout(reg) cols => _,
+                            out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                            out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                            out("d8") _, out("d9") _,
+                            options(nostack),
+                        );
+                    }
+                };
+            }
+            if acc {
+                columns!(
+                    "vldr s12, [{o0}]\nvldr s13, [{o1}]\nvldr s14, [{o2}]\nvldr s15, [{o3}]\nvadd.f32 s0, s12, s0\nvadd.f32 s1, s13, s1\nvadd.f32 s2, s14, s2\nvadd.f32 s3, s15, s3"
+                );
+            } else {
+                columns!();
+            }
+            return;
+        }
+        for (r, sr) in sr.into_iter().enumerate() {
+            let o = &mut out[r * n..][..cols];
+            for ((o, d), ws) in o.iter_mut().zip(&sums[..cols]).zip(&ws[..cols]) {
+                write(o, d[r] as f32 * (sr * ws), acc);
+            }
+        }
+    }
+
     /// The [`GemmI8`] of the DSP kernel set.
     pub(super) fn gemm_i8(
         a: &[i8],
@@ -1243,11 +1324,16 @@ mod arm_dsp {
                     )
                 };
                 let scales = &w.scales[col..col + cols];
-                for r in 0..rows {
-                    let sr = s[i + r];
-                    let o = &mut out[(i + r) * n + col..][..cols];
-                    for ((o, d), ws) in o.iter_mut().zip(&sums[..cols]).zip(scales) {
-                        write(o, d[r] as f32 * (sr * ws), acc);
+                if rows == ROWS {
+                    let sr = [s[i], s[i + 1], s[i + 2], s[i + 3]];
+                    epilogue4(&sums[..cols], scales, sr, &mut out[i * n + col..], n, acc);
+                } else {
+                    for r in 0..rows {
+                        let sr = s[i + r];
+                        let o = &mut out[(i + r) * n + col..][..cols];
+                        for ((o, d), ws) in o.iter_mut().zip(&sums[..cols]).zip(scales) {
+                            write(o, d[r] as f32 * (sr * ws), acc);
+                        }
                     }
                 }
                 col += cols;
@@ -1396,9 +1482,284 @@ impl Kernels {
     }
 }
 
+/// The two window-attention products (`q k^T` and `P v`, f32) as register
+/// tiles: 3 query rows x 7 keys and 7 rows x 3 columns, 21 accumulators each.
+/// Every element is the portable loops' sum, `0 + a0 b0 + a1 b1 + ...` in
+/// reduction order, each step a rounded multiply and a rounded add (on an
+/// Arm FPU `VMLA.F32`, which the architecture defines as exactly that, not
+/// fused), so the bits equal the portable loops' on every target.
+///
+/// With `cfg(tfgrasp_arm_fpu)` (a hard-float Armv7E-M or Armv8-M Mainline
+/// target, set by the build script) the tiles are inline assembly (`VLDM`
+/// operands, `VMLA.F32`); elsewhere they are the Rust model below, which the
+/// host tests compare with the portable loops.
+pub(crate) mod window {
+    use crate::config::WINDOW_TOKENS;
+
+    /// Keys of a query tile, rows of an output tile.
+    const N: usize = WINDOW_TOKENS;
+    /// The zeros the accumulators start from.
+    #[cfg(tfgrasp_arm_fpu)]
+    static ZEROS: [f32; 21] = [0.0; 21];
+
+    /// `acc[r][c] = sum_d q[r * hd + d] * kt[d * 49 + c]` for 3 query rows
+    /// (`q`, `3 x hd`) and the 49 keys (`kt`, `hd x 49`, transposed keys).
+    /// Returns false (and writes nothing) when the operands are too short.
+    pub(crate) fn scores_3(q: &[f32], kt: &[f32], hd: usize, acc: &mut [[f32; N]; 3]) -> bool {
+        if hd == 0 || q.len() < 3 * hd || kt.len() < hd * N {
+            return false;
+        }
+        for c in (0..N).step_by(7) {
+            #[cfg(tfgrasp_arm_fpu)]
+            // SAFETY: rows r < 3 of q (hd values each) and the 7 keys from c
+            // of the hd rows of kt lie inside the slices (checked above:
+            // c + 7 <= 49); acc[0..3][c..c + 7] are inside `acc`, whose rows
+            // are 49 floats apart. The loop runs hd >= 1 times. d0-d15 are
+            // declared clobbered; no stack use.
+            unsafe {
+                let o = acc.as_mut_ptr().cast::<f32>().add(c);
+                core::arch::asm!(
+                    "vldm {z}, {{s0-s20}}",
+                    "2:",
+                    "vldmia {q0}!, {{s28}}",
+                    "vldmia {q1}!, {{s29}}",
+                    "vldmia {q2}!, {{s30}}",
+                    "vldmia {k}!, {{s21-s27}}",
+                    "add {k}, {k}, #168",
+                    "vmla.f32 s0, s28, s21",
+                    "vmla.f32 s1, s28, s22",
+                    "vmla.f32 s2, s28, s23",
+                    "vmla.f32 s3, s28, s24",
+                    "vmla.f32 s4, s28, s25",
+                    "vmla.f32 s5, s28, s26",
+                    "vmla.f32 s6, s28, s27",
+                    "vmla.f32 s7, s29, s21",
+                    "vmla.f32 s8, s29, s22",
+                    "vmla.f32 s9, s29, s23",
+                    "vmla.f32 s10, s29, s24",
+                    "vmla.f32 s11, s29, s25",
+                    "vmla.f32 s12, s29, s26",
+                    "vmla.f32 s13, s29, s27",
+                    "vmla.f32 s14, s30, s21",
+                    "vmla.f32 s15, s30, s22",
+                    "vmla.f32 s16, s30, s23",
+                    "vmla.f32 s17, s30, s24",
+                    "vmla.f32 s18, s30, s25",
+                    "vmla.f32 s19, s30, s26",
+                    "vmla.f32 s20, s30, s27",
+                    "subs {n}, {n}, #1",
+                    "bne 2b",
+                    "vstmia {o}!, {{s0-s6}}",
+                    "add {o}, {o}, #168",
+                    "vstmia {o}!, {{s7-s13}}",
+                    "add {o}, {o}, #168",
+                    "vstmia {o}, {{s14-s20}}",
+                    z = in(reg) ZEROS.as_ptr(),
+                    q0 = inout(reg) q.as_ptr() => _,
+                    q1 = inout(reg) q.as_ptr().add(hd) => _,
+                    q2 = inout(reg) q.as_ptr().add(2 * hd) => _,
+                    k = inout(reg) kt.as_ptr().add(c) => _,
+                    n = inout(reg) hd => _,
+                    o = inout(reg) o => _,
+                    out("d0") _,
+                    out("d1") _,
+                    out("d2") _,
+                    out("d3") _,
+                    out("d4") _,
+                    out("d5") _,
+                    out("d6") _,
+                    out("d7") _,
+                    out("d8") _,
+                    out("d9") _,
+                    out("d10") _,
+                    out("d11") _,
+                    out("d12") _,
+                    out("d13") _,
+                    out("d14") _,
+                    out("d15") _,
+                    options(nostack),
+                );
+            }
+            #[cfg(not(tfgrasp_arm_fpu))]
+            {
+                let mut t = [[0.0f32; 7]; 3];
+                for d in 0..hd {
+                    let k = &kt[d * N + c..][..7];
+                    for (r, t) in t.iter_mut().enumerate() {
+                        let qv = q[r * hd + d];
+                        for (a, kv) in t.iter_mut().zip(k) {
+                            *a += qv * kv;
+                        }
+                    }
+                }
+                for (row, t) in acc.iter_mut().zip(t) {
+                    row[c..c + 7].copy_from_slice(&t);
+                }
+            }
+        }
+        true
+    }
+
+    /// `out[r * hd + j] = sum_t pt[t * 49 + r] * v[t * hd + j]` for the 49
+    /// rows `r` and the `hd` columns `j` (`pt` is `P` transposed, `49 x 49`;
+    /// `v` is `49 x hd`). Returns false (and writes nothing) when `hd` is not
+    /// a multiple of 3 or the operands are too short.
+    pub(crate) fn pv(pt: &[f32], v: &[f32], hd: usize, out: &mut [f32]) -> bool {
+        if hd == 0
+            || !hd.is_multiple_of(3)
+            || pt.len() < N * N
+            || v.len() < N * hd
+            || out.len() < N * hd
+        {
+            return false;
+        }
+        for r in (0..N).step_by(7) {
+            for j in (0..hd).step_by(3) {
+                #[cfg(tfgrasp_arm_fpu)]
+                // SAFETY: pt[t * 49 + r..][..7] and v[t * hd + j..][..3] for
+                // t < 49 lie inside the slices (checked above: r + 7 <= 49,
+                // j + 3 <= hd), as do out[(r + i) * hd + j..][..3] for i < 7.
+                // The loop runs 49 times. d0-d15 are declared clobbered; no
+                // stack use.
+                unsafe {
+                    core::arch::asm!(
+                        "vldm {z}, {{s0-s20}}",
+                        "2:",
+                        "vldmia {p}!, {{s21-s27}}",
+                        "add {p}, {p}, #168",
+                        "vldmia {v}!, {{s28-s30}}",
+                        "add {v}, {v}, {vs}",
+                        "vmla.f32 s0, s21, s28",
+                        "vmla.f32 s1, s21, s29",
+                        "vmla.f32 s2, s21, s30",
+                        "vmla.f32 s3, s22, s28",
+                        "vmla.f32 s4, s22, s29",
+                        "vmla.f32 s5, s22, s30",
+                        "vmla.f32 s6, s23, s28",
+                        "vmla.f32 s7, s23, s29",
+                        "vmla.f32 s8, s23, s30",
+                        "vmla.f32 s9, s24, s28",
+                        "vmla.f32 s10, s24, s29",
+                        "vmla.f32 s11, s24, s30",
+                        "vmla.f32 s12, s25, s28",
+                        "vmla.f32 s13, s25, s29",
+                        "vmla.f32 s14, s25, s30",
+                        "vmla.f32 s15, s26, s28",
+                        "vmla.f32 s16, s26, s29",
+                        "vmla.f32 s17, s26, s30",
+                        "vmla.f32 s18, s27, s28",
+                        "vmla.f32 s19, s27, s29",
+                        "vmla.f32 s20, s27, s30",
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        "vstm {o}, {{s0-s2}}",
+                        "add {o}, {o}, {os}",
+                        "vstm {o}, {{s3-s5}}",
+                        "add {o}, {o}, {os}",
+                        "vstm {o}, {{s6-s8}}",
+                        "add {o}, {o}, {os}",
+                        "vstm {o}, {{s9-s11}}",
+                        "add {o}, {o}, {os}",
+                        "vstm {o}, {{s12-s14}}",
+                        "add {o}, {o}, {os}",
+                        "vstm {o}, {{s15-s17}}",
+                        "add {o}, {o}, {os}",
+                        "vstm {o}, {{s18-s20}}",
+                        "add {o}, {o}, {os}",
+                        z = in(reg) ZEROS.as_ptr(),
+                        p = inout(reg) pt.as_ptr().add(r) => _,
+                        v = inout(reg) v.as_ptr().add(j) => _,
+                        vs = in(reg) 4 * hd - 12,
+                        os = in(reg) 4 * hd,
+                        n = inout(reg) N => _,
+                        o = inout(reg) out.as_mut_ptr().add(r * hd + j) => _,
+                        out("d0") _,
+                        out("d1") _,
+                        out("d2") _,
+                        out("d3") _,
+                        out("d4") _,
+                        out("d5") _,
+                        out("d6") _,
+                        out("d7") _,
+                        out("d8") _,
+                        out("d9") _,
+                        out("d10") _,
+                        out("d11") _,
+                        out("d12") _,
+                        out("d13") _,
+                        out("d14") _,
+                        out("d15") _,
+                        options(nostack),
+                    );
+                }
+                #[cfg(not(tfgrasp_arm_fpu))]
+                {
+                    let mut t = [[0.0f32; 3]; 7];
+                    for k in 0..N {
+                        let vr = &v[k * hd + j..][..3];
+                        for (i, t) in t.iter_mut().enumerate() {
+                            let p = pt[k * N + r + i];
+                            for (a, vv) in t.iter_mut().zip(vr) {
+                                *a += p * vv;
+                            }
+                        }
+                    }
+                    for (i, t) in t.iter().enumerate() {
+                        out[(r + i) * hd + j..][..3].copy_from_slice(t);
+                    }
+                }
+            }
+        }
+        true
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The window tiles (their Rust model on the host) give the bits of
+    /// plain sequential sums, `0 + a0 b0 + a1 b1 + ...`, the portable loops' order.
+    #[test]
+    fn window_tiles_are_sequential_sums() {
+        const N: usize = crate::config::WINDOW_TOKENS;
+        for hd in [3usize, 8, 24, 48] {
+            let q: std::vec::Vec<f32> = values(3 * hd, hd as u32).collect();
+            let kt: std::vec::Vec<f32> = values(hd * N, 7 + hd as u32).collect();
+            let mut acc = [[0.0f32; N]; 3];
+            assert!(window::scores_3(&q, &kt, hd, &mut acc));
+            for r in 0..3 {
+                for c in 0..N {
+                    let mut s = 0.0f32;
+                    for d in 0..hd {
+                        s += q[r * hd + d] * kt[d * N + c];
+                    }
+                    assert_eq!(acc[r][c].to_bits(), s.to_bits(), "hd {hd} r {r} c {c}");
+                }
+            }
+            let pt: std::vec::Vec<f32> = values(N * N, 3 + hd as u32).collect();
+            let v: std::vec::Vec<f32> = values(N * hd, 5 + hd as u32).collect();
+            let mut out = std::vec![0.0f32; N * hd];
+            assert_eq!(window::pv(&pt, &v, hd, &mut out), hd.is_multiple_of(3));
+            if hd.is_multiple_of(3) {
+                for r in 0..N {
+                    for j in 0..hd {
+                        let mut s = 0.0f32;
+                        for t in 0..N {
+                            s += pt[t * N + r] * v[t * hd + j];
+                        }
+                        assert_eq!(
+                            out[r * hd + j].to_bits(),
+                            s.to_bits(),
+                            "hd {hd} r {r} j {j}"
+                        );
+                    }
+                }
+            }
+        }
+        let mut acc = [[0.0f32; N]; 3];
+        assert!(!window::scores_3(&[0.0; 5], &[0.0; 2 * N], 2, &mut acc));
+    }
 
     /// Deterministic values in [-1, 1).
     fn values(n: usize, seed: u32) -> impl Iterator<Item = f32> {
