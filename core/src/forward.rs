@@ -52,7 +52,8 @@ pub(crate) struct Ctx<'c, O> {
     pub obs: &'c mut O,
 }
 
-/// Splits `arena` into the given regions, which must be disjoint (in any order).
+/// Splits `arena` into the given regions, which must be disjoint (in any
+/// order); an empty region gets an empty slice wherever its offset is.
 #[inline(always)]
 pub(crate) fn carve<'b, const K: usize>(
     mut arena: &'b mut [u8],
@@ -64,6 +65,9 @@ pub(crate) fn carve<'b, const K: usize>(
     let mut consumed = 0;
     for i in order {
         let region = regions[i];
+        if region.len == 0 {
+            continue;
+        }
         let rest = core::mem::take(&mut arena);
         let (_, rest) = rest.split_at_mut(region.offset - consumed);
         let (mine, rest) = rest.split_at_mut(region.len);
@@ -77,6 +81,10 @@ pub(crate) fn carve<'b, const K: usize>(
 /// A region's bytes as elements (regions are aligned and sized for their type).
 #[inline(always)]
 pub(crate) fn typed<T: bytemuck::Pod>(bytes: &mut [u8]) -> &mut [T] {
+    if bytes.is_empty() {
+        // An empty region's slice need not be aligned for `T`.
+        return &mut [];
+    }
     bytemuck::cast_slice_mut(bytes)
 }
 
@@ -410,40 +418,45 @@ fn window_head<N: Numerics>(
             _ => scores_block::<1>(blk, h, heads, hd, region, q, kt, scores, t1),
         };
     }
-    // out = P v into q's space, blocks of rows by columns.
+    // out = P v into q's space (`scores` holds P transposed), blocks of rows by columns.
     let p = &scores[..n * n];
-    let mut t = 0;
-    while t < n {
-        let rows = PV_ROWS.min(n - t);
-        let mut j = 0;
-        while j < hd {
-            j += match (rows, hd - j) {
-                (PV_ROWS, 16..) => pv_block::<PV_ROWS, 16>(p, v, q, t, j, hd),
-                (PV_ROWS, 8..) => pv_block::<PV_ROWS, 8>(p, v, q, t, j, hd),
-                (PV_ROWS, _) => pv_block::<PV_ROWS, 1>(p, v, q, t, j, hd),
-                (_, 16..) => pv_block::<1, 16>(p, v, q, t, j, hd),
-                (_, 8..) => pv_block::<1, 8>(p, v, q, t, j, hd),
-                _ => pv_block::<1, 1>(p, v, q, t, j, hd),
-            };
+    if !(cfg!(tfgrasp_arm_fpu) && crate::kernels::window::pv(p, v, hd, q)) {
+        let mut t = 0;
+        while t < n {
+            let rows = PV_ROWS.min(n - t);
+            let mut j = 0;
+            while j < hd {
+                j += match (rows, hd - j) {
+                    (PV_ROWS, 16..) => pv_block::<PV_ROWS, 16>(p, v, q, t, j, hd),
+                    (PV_ROWS, 8..) => pv_block::<PV_ROWS, 8>(p, v, q, t, j, hd),
+                    (PV_ROWS, _) => pv_block::<PV_ROWS, 1>(p, v, q, t, j, hd),
+                    (_, 16..) => pv_block::<1, 16>(p, v, q, t, j, hd),
+                    (_, 8..) => pv_block::<1, 8>(p, v, q, t, j, hd),
+                    _ => pv_block::<1, 1>(p, v, q, t, j, hd),
+                };
+            }
+            t += rows;
         }
-        for r in t..t + rows {
-            kernel_row::<N>(
-                &q[r * hd..][..hd],
-                inv_att,
-                &mut window_out[r * dim + h * hd..][..hd],
-            );
-        }
-        t += rows;
+    }
+    for r in 0..n {
+        kernel_row::<N>(
+            &q[r * hd..][..hd],
+            inv_att,
+            &mut window_out[r * dim + h * hd..][..hd],
+        );
     }
 }
 
-/// Query rows per block of [`scores_block`].
-const QK_ROWS: usize = 4;
+/// Query rows per block of [`scores_block`] (3 for the Arm FPU's register
+/// tile, [`crate::kernels::window`]; rows are independent, so the bits do
+/// not depend on it).
+const QK_ROWS: usize = if cfg!(tfgrasp_arm_fpu) { 3 } else { 4 };
 /// Rows per block of [`pv_block`].
 const PV_ROWS: usize = 4;
 
 /// Softmax rows `t1..t1 + R` of a head's scores (`q` is `49 x hd`, `kt` is
-/// `hd x 49`) into `scores` (`49 x 49`); returns `R`. Each score is the
+/// `hd x 49`) into columns `t1..t1 + R` of `scores` (`49 x 49`, P
+/// transposed, as the products' tiles read it); returns `R`. Each score is the
 /// sequential sum over `hd`, each row's softmax the same operations as for
 /// a single row; the block only interleaves the rows' independent work.
 #[allow(clippy::too_many_arguments)]
@@ -461,12 +474,19 @@ fn scores_block<const R: usize>(
 ) -> usize {
     let n = WINDOW_TOKENS;
     let mut acc = [[0.0f32; WINDOW_TOKENS]; R];
-    for d in 0..hd {
-        let kr = &kt[d * n..][..n];
-        for (r, acc) in acc.iter_mut().enumerate() {
-            let qd = q[(t1 + r) * hd + d];
-            for (a, kv) in acc.iter_mut().zip(kr) {
-                *a += qd * kv;
+    let tiled = cfg!(tfgrasp_arm_fpu)
+        && match <&mut [[f32; WINDOW_TOKENS]; 3]>::try_from(&mut acc[..]) {
+            Ok(acc) => crate::kernels::window::scores_3(&q[t1 * hd..], kt, hd, acc),
+            Err(_) => false,
+        };
+    if !tiled {
+        for d in 0..hd {
+            let kr = &kt[d * n..][..n];
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let qd = q[(t1 + r) * hd + d];
+                for (a, kv) in acc.iter_mut().zip(kr) {
+                    *a += qd * kv;
+                }
             }
         }
     }
@@ -491,15 +511,16 @@ fn scores_block<const R: usize>(
         }
         *inv_sum = 1.0 / sum_by(n, |i| acc[i]);
     }
+    // P transposed: column t1 + r holds row t1 + r's weights.
     for (r, (acc, inv_sum)) in acc.iter().zip(inv_sum).enumerate() {
-        for (l, a) in scores[(t1 + r) * n..][..n].iter_mut().zip(acc) {
-            *l = a * inv_sum;
+        for (t2, a) in acc.iter().enumerate() {
+            scores[t2 * n + t1 + r] = a * inv_sum;
         }
     }
     R
 }
 
-/// Rows `t..t + R`, columns `j..j + L` of `P v` (`p` is `49 x 49`, `v` is
+/// Rows `t..t + R`, columns `j..j + L` of `P v` (`p` is P transposed, `49 x 49`; `v` is
 /// `49 x hd`) into `out` (`49 x hd`); returns `L`. Each element is the
 /// sequential sum over the 49 keys; the block only shares loads between them.
 #[inline(always)]
@@ -516,7 +537,7 @@ fn pv_block<const R: usize, const L: usize>(
     for t2 in 0..n {
         let vr: &[f32; L] = v[t2 * hd + j..][..L].try_into().unwrap_or(&[0.0; L]);
         for r in 0..R {
-            let pv = p[(t + r) * n + t2];
+            let pv = p[t2 * n + t + r];
             for l in 0..L {
                 acc[r][l] += pv * vr[l];
             }
@@ -976,7 +997,7 @@ fn patch_embed<N: Numerics, O: Observer>(
     arena: &mut [u8],
     ctx: &mut Ctx<'_, O>,
 ) {
-    let l = &plan.layer;
+    let l = &plan.layers[0];
     let [input, s0, s0_scales, tile_in, tile_out] = carve(
         arena,
         [
@@ -1034,30 +1055,36 @@ fn patch_embed<N: Numerics, O: Observer>(
     }
 }
 
-/// Encoder, bottleneck and decoder, leaving the last decoder block's output in `x`.
+/// The buffers of one step of the network phase: `x` at stage `s`'s size,
+/// the skips `a` and `b` (empty for `None`) and stage `s`'s layer scratch
+/// (which shares bytes with what is not alive then, see [`MemoryPlan`]).
 #[inline(always)]
-fn encoder_decoder<N: Numerics, O: Observer>(
-    net: &Network<'_, N::Weight>,
-    cfg: &ModelConfig,
+fn stage_view<'b, N: Numerics>(
+    arena: &'b mut [u8],
     plan: &MemoryPlan,
-    arena: &mut [u8],
-    ctx: &mut Ctx<'_, O>,
+    s: usize,
+    a: Option<usize>,
+    b: Option<usize>,
+) -> (
+    Tokens<'b, N>,
+    Tokens<'b, N>,
+    Tokens<'b, N>,
+    LayerBufs<'b, N>,
 ) {
-    let l = &plan.layer;
-    let [x, xs, s0, s1, s2, s3, ss0, ss1, ss2, ss3, row, window_in, window_out, qkv, scores, tile_in, tile_out] =
+    let none = Region { offset: 0, len: 0 };
+    let skip = |k: Option<usize>| k.map_or((none, none), |k| (plan.skips[k], plan.skip_scales[k]));
+    let ((xa, xs), (sa, ssa), (sb, ssb)) = (plan.x_at(s), skip(a), skip(b));
+    let l = &plan.layers[s];
+    let [x, xs, sa, ssa, sb, ssb, row, window_in, window_out, qkv, scores, tile_in, tile_out] =
         carve(
             arena,
             [
-                plan.x,
-                plan.x_scales,
-                plan.skips[0],
-                plan.skips[1],
-                plan.skips[2],
-                plan.skips[3],
-                plan.skip_scales[0],
-                plan.skip_scales[1],
-                plan.skip_scales[2],
-                plan.skip_scales[3],
+                xa,
+                xs,
+                sa,
+                ssa,
+                sb,
+                ssb,
                 l.row,
                 l.window_in,
                 l.window_out,
@@ -1067,14 +1094,7 @@ fn encoder_decoder<N: Numerics, O: Observer>(
                 l.tile_out,
             ],
         );
-    let mut x = Tokens::<N>::new(x, xs);
-    let mut skips: [Tokens<'_, N>; STAGES] = [
-        Tokens::new(s0, ss0),
-        Tokens::new(s1, ss1),
-        Tokens::new(s2, ss2),
-        Tokens::new(s3, ss3),
-    ];
-    let mut bufs = LayerBufs::<N> {
+    let bufs = LayerBufs {
         row: typed(row),
         window_in: typed(window_in),
         window_out: typed(window_out),
@@ -1083,7 +1103,23 @@ fn encoder_decoder<N: Numerics, O: Observer>(
         tile_in: typed(tile_in),
         tile_out: typed(tile_out),
     };
+    (
+        Tokens::new(x, xs),
+        Tokens::new(sa, ssa),
+        Tokens::new(sb, ssb),
+        bufs,
+    )
+}
 
+/// Encoder, bottleneck and decoder, leaving the last decoder block's output in `x`.
+#[inline(always)]
+fn encoder_decoder<N: Numerics, O: Observer>(
+    net: &Network<'_, N::Weight>,
+    cfg: &ModelConfig,
+    plan: &MemoryPlan,
+    arena: &mut [u8],
+    ctx: &mut Ctx<'_, O>,
+) {
     // Encoder: skip[s] is the input of stage s.
     for s in 0..STAGES {
         let side = ModelConfig::stage_side(s);
@@ -1092,7 +1128,9 @@ fn encoder_decoder<N: Numerics, O: Observer>(
             dim: cfg.stage_dim(s),
             heads: HEADS[s],
         };
-        x.copy_from(&skips[s], side * side, layout.dim);
+        let next = (s + 1 < STAGES).then_some(s + 1);
+        let (mut x, skip, mut next, mut bufs) = stage_view::<N>(arena, plan, s, Some(s), next);
+        x.copy_from(&skip, side * side, layout.dim);
         for b in 0..BLOCKS_PER_STAGE {
             let stage = Stage::Encoder(s as u8);
             swin_block(
@@ -1113,13 +1151,14 @@ fn encoder_decoder<N: Numerics, O: Observer>(
                 &x,
                 side,
                 layout.dim,
-                &mut skips[s + 1],
+                &mut next,
                 &mut bufs,
             );
         }
         ctx.obs.stage_done(Phase::Encoder(s as u8));
     }
     let deepest = cfg.stage_dim(STAGES - 1);
+    let (mut x, _, _, bufs) = stage_view::<N>(arena, plan, STAGES - 1, None, None);
     norm_tokens(
         ctx,
         &net.norm,
@@ -1142,12 +1181,13 @@ fn encoder_decoder<N: Numerics, O: Observer>(
         let tokens = side * side;
         if i > 0 {
             let step = i as u8;
+            let (mut x, skip, _, mut bufs) = stage_view::<N>(arena, plan, s, Some(s), None);
             concat(
                 ctx,
                 &net.concats[i - 1],
                 step,
                 &mut x,
-                &skips[s],
+                &skip,
                 tokens,
                 layout.dim,
                 &mut bufs,
@@ -1166,6 +1206,8 @@ fn encoder_decoder<N: Numerics, O: Observer>(
             }
         }
         if i + 1 < STAGES {
+            // The expand writes stage s - 1's tokens: that stage's `x` and scratch.
+            let (mut x, _, _, mut bufs) = stage_view::<N>(arena, plan, s - 1, None, None);
             expand(
                 ctx,
                 &net.expands[i],
@@ -1287,22 +1329,22 @@ fn heads<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
 ) {
     let h = &plan.head;
-    let [x, xs, quality, angle, width, tile_out] = carve(
+    // The width plane's tail may lie inside `x` (see [`MemoryPlan`]): one
+    // span holds both, and a group writes width pixels only below the part
+    // of `x` it has not read.
+    let span = Region {
+        offset: plan.width.offset,
+        len: plan.x.end() - plan.width.offset,
+    };
+    let [span, xs, quality, angle, tile_out] = carve(
         arena,
-        [
-            plan.x,
-            plan.x_scales,
-            plan.quality,
-            plan.angle,
-            plan.width,
-            h.tile_out,
-        ],
+        [span, plan.x_scales, plan.quality, plan.angle, h.tile_out],
     );
-    let x = Tokens::<N>::new(x, xs);
+    let x_at = plan.x.offset - plan.width.offset;
     let quality: &mut [N::Quality] = typed(quality);
     let angle: &mut [N::Angle] = typed(angle);
-    let width: &mut [N::Width] = typed(width);
     let c = cfg.embed_dim as usize;
+    let token_bytes = c * core::mem::size_of::<N::Act>();
     // The head tile holds a group's outputs (f32), then its kernel input.
     let (out, tile_in) = tile_out.split_at_mut(HEAD_GROUP * c * 4);
     let (out, tile_in): (&mut [f32], &mut [N::KernelIn]) = (typed(out), typed(tile_in));
@@ -1313,6 +1355,7 @@ fn heads<N: Numerics, O: Observer>(
     let mut start = 0;
     while start < tokens {
         let m = HEAD_GROUP.min(tokens - start);
+        let x = Tokens::<N>::new(&mut span[x_at..], &mut *xs);
         let mut row_scales = [0.0f32; HEAD_GROUP];
         let mut r0 = 0;
         while r0 < m {
@@ -1333,6 +1376,9 @@ fn heads<N: Numerics, O: Observer>(
             );
             r0 += mt;
         }
+        let read = x_at + (start + m) * token_bytes;
+        let width: &mut [N::Width] =
+            typed(&mut span[..read - read % core::mem::size_of::<N::Width>()]);
         for q in 0..16 {
             let out = &mut out[..m * c];
             N::gemm(
