@@ -1007,6 +1007,53 @@ mod arm_dsp {
             };
         }
 
+        /// Expands rows `p0` and `p0 + k` (bytes) for `quads` quads into
+        /// words `4 * q..4 * q + 4` of every 8 at `out`: row 0's even and odd
+        /// lanes, then row 1's (see [`super::expand`]). Two quads an iteration.
+        ///
+        /// # Safety
+        /// `quads` is even and at least 2; the `4 * quads` bytes from `p0`
+        /// and from `p0 + k` (any alignment) are readable, `8 * quads` words
+        /// at `out` writable.
+        #[inline(always)]
+        pub unsafe fn expand2(p0: *const i8, k: usize, quads: usize, out: *mut u32) {
+            // SAFETY: the caller guarantees the reads and writes; the loop
+            // ends (n falls by 2 from an even count >= 2). r0-r3 are
+            // declared clobbered; no stack use.
+            unsafe {
+                asm!(
+                    "2:",
+                    "ldr r0, [{p0}], #4",
+                    "ldr r2, [{p1}], #4",
+                    "sxtb16 r1, r0, ror #8",
+                    "sxtb16 r0, r0",
+                    "sxtb16 r3, r2, ror #8",
+                    "sxtb16 r2, r2",
+                    "stm {o}, {{r0, r1, r2, r3}}",
+                    "ldr r0, [{p0}], #4",
+                    "ldr r2, [{p1}], #4",
+                    "sxtb16 r1, r0, ror #8",
+                    "sxtb16 r0, r0",
+                    "sxtb16 r3, r2, ror #8",
+                    "sxtb16 r2, r2",
+                    "add {o}, {o}, #32",
+                    "stm {o}, {{r0, r1, r2, r3}}",
+                    "add {o}, {o}, #32",
+                    "subs {n}, {n}, #2",
+                    "bne 2b",
+                    p0 = inout(reg) p0 => _,
+                    p1 = inout(reg) p0.add(k) => _,
+                    o = inout(reg) out => _,
+                    n = inout(reg) quads => _,
+                    out("r0") _,
+                    out("r1") _,
+                    out("r2") _,
+                    out("r3") _,
+                    options(nostack),
+                );
+            }
+        }
+
         /// For each of `cols` weight rows (the first at `w`, the next
         /// `4 * quads + skip` bytes further), the dot products of its first
         /// `4 * quads` int8 values with the 4 expanded rows at `a`, into
@@ -1106,6 +1153,23 @@ mod arm_dsp {
                 .wrapping_add(lane(a, 16) * lane(b, 16))
         }
 
+        /// The assembly expansion's writes.
+        ///
+        /// # Safety
+        /// As the assembly version.
+        pub unsafe fn expand2(p0: *const i8, k: usize, quads: usize, out: *mut u32) {
+            for q in 0..quads {
+                for r in 0..2 {
+                    // SAFETY: within the ranges the caller guarantees.
+                    unsafe {
+                        let x = u32::from_le(p0.add(r * k + 4 * q).cast::<u32>().read_unaligned());
+                        *out.add(8 * q + 2 * r) = sxtb16(x);
+                        *out.add(8 * q + 2 * r + 1) = sxtb16_ror8(x);
+                    }
+                }
+            }
+        }
+
         /// The assembly loop's arithmetic, in its order.
         ///
         /// # Safety
@@ -1152,6 +1216,29 @@ mod arm_dsp {
     /// long; the missing ones of a block as zeros) for `quads` quads.
     #[inline(always)]
     fn expand(a: &[i8], k: usize, rows: usize, quads: usize, scratch: &mut [u32]) {
+        let full = rows == ROWS
+            && quads >= 2
+            && quads.is_multiple_of(2)
+            && 4 * quads <= k
+            && a.len() >= (ROWS - 1) * k + 4 * quads
+            && scratch.len() >= quads * QUAD_WORDS;
+        if full {
+            for pair in 0..ROWS / 2 {
+                // SAFETY: quads is even and >= 2; rows 2 * pair and
+                // 2 * pair + 1 of `a` hold 4 * quads bytes from their start
+                // (checked above), and the scratch holds 8 * quads words from
+                // word 4 * pair's block (words 4 * pair + 8 * q + 0..4).
+                unsafe {
+                    insn::expand2(
+                        a.as_ptr().add(2 * pair * k),
+                        k,
+                        quads,
+                        scratch.as_mut_ptr().add(4 * pair),
+                    )
+                };
+            }
+            return;
+        }
         for r in 0..ROWS {
             let row = if r < rows {
                 &a[r * k..][..4 * quads]

@@ -150,6 +150,9 @@ float_numerics!(F16, Precision::F16, f16, f16);
 /// Symmetric int8 quantisation: `round(value / scale)` clamped to ±127.
 #[inline(always)]
 pub fn quantize_i8(value: f32, inv_scale: f32) -> i8 {
+    if cfg!(tfgrasp_arm_fpu) {
+        return quantize_i8_branch_free(value, inv_scale);
+    }
     let q = value * inv_scale;
     // Round half away from zero without libm, clamped in float (NaN gives 0),
     // so that a loop of these vectorises without the fix-ups of a saturating cast.
@@ -162,6 +165,18 @@ pub fn quantize_i8(value: f32, inv_scale: f32) -> i8 {
     };
     // SAFETY: `r` is finite and within [-127, 127], so truncation fits an i8.
     unsafe { r.to_int_unchecked::<i8>() }
+}
+
+/// [`quantize_i8`] without branches, the same result for every input (what
+/// an Arm FPU runs, `VCVT.S32.F32` being a saturating truncation with NaN to
+/// 0): the half gets `q`'s sign bit, and a saturating truncation then an
+/// integer clamp replace the float clamps (for `q = -0.0`, -0.5 truncates to
+/// 0 as +0.5 does).
+#[inline(always)]
+pub fn quantize_i8_branch_free(value: f32, inv_scale: f32) -> i8 {
+    let q = value * inv_scale;
+    let half = f32::from_bits((q.to_bits() & 0x8000_0000) | 0.5f32.to_bits());
+    ((q + half) as i32).clamp(-128, 127).max(-127) as i8
 }
 
 impl Numerics for Int8 {
@@ -264,6 +279,59 @@ mod tests {
                 "{v}"
             );
             v += 0.0137;
+        }
+    }
+
+    #[test]
+    fn branch_free_quantize_matches() {
+        let special = [
+            0.0f32,
+            -0.0,
+            0.5,
+            -0.5,
+            0.499_999_97,
+            -0.499_999_97,
+            126.5,
+            -126.5,
+            127.0,
+            -127.0,
+            127.5,
+            -127.5,
+            128.0,
+            -128.0,
+            1e30,
+            -1e30,
+            f32::MIN_POSITIVE,
+            -f32::MIN_POSITIVE,
+            1e-45,
+            -1e-45,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -f32::NAN,
+        ];
+        for v in special {
+            for inv in [1.0f32, 0.37, 3.0] {
+                assert_eq!(
+                    quantize_i8_branch_free(v, inv),
+                    quantize_i8(v, inv),
+                    "{v} {inv}"
+                );
+            }
+        }
+        // A sweep of bit patterns across the whole f32 range.
+        let mut bits = 0u32;
+        loop {
+            let v = f32::from_bits(bits);
+            assert_eq!(
+                quantize_i8_branch_free(v, 1.0),
+                quantize_i8(v, 1.0),
+                "{bits:#x}"
+            );
+            bits = match bits.checked_add(4099) {
+                Some(b) => b,
+                None => break,
+            };
         }
     }
 }
