@@ -1214,7 +1214,7 @@ mod arm_dsp {
 
     /// Writes the expanded, interleaved form of `rows` rows of `a` (each `k`
     /// long; the missing ones of a block as zeros) for `quads` quads.
-    #[inline(always)]
+    #[inline(never)]
     fn expand(a: &[i8], k: usize, rows: usize, quads: usize, scratch: &mut [u32]) {
         let full = rows == ROWS
             && quads >= 2
@@ -1264,7 +1264,8 @@ mod arm_dsp {
     /// as f32 * (sr[r] * ws[j])` for the `sums.len()` columns `j` (the
     /// portable kernel's operations; on a hard-float target as assembly, 4
     /// rows a column: one `VLDM` of the 4 sums, 4 `VCVT`, 8 `VMUL`, 4 stores).
-    #[inline(always)]
+    /// Not inlined: one copy for the four scratch sizes of [`blocks`] (flash).
+    #[inline(never)]
     fn epilogue4(
         sums: &[[i32; ROWS]],
         ws: &[f32],
@@ -1592,6 +1593,7 @@ pub(crate) mod window {
     /// `acc[r][c] = sum_d q[r * hd + d] * kt[d * 49 + c]` for 3 query rows
     /// (`q`, `3 x hd`) and the 49 keys (`kt`, `hd x 49`, transposed keys).
     /// Returns false (and writes nothing) when the operands are too short.
+    #[inline(never)]
     pub(crate) fn scores_3(q: &[f32], kt: &[f32], hd: usize, acc: &mut [[f32; N]; 3]) -> bool {
         if hd == 0 || q.len() < 3 * hd || kt.len() < hd * N {
             return false;
@@ -1691,6 +1693,7 @@ pub(crate) mod window {
     /// rows `r` and the `hd` columns `j` (`pt` is `P` transposed, `49 x 49`;
     /// `v` is `49 x hd`). Returns false (and writes nothing) when `hd` is not
     /// a multiple of 3 or the operands are too short.
+    #[inline(never)]
     pub(crate) fn pv(pt: &[f32], v: &[f32], hd: usize, out: &mut [f32]) -> bool {
         if hd == 0
             || !hd.is_multiple_of(3)
