@@ -6,11 +6,12 @@
 #
 #   runner/firmware/test.sh [--board mps2-an500]
 #
-# Models: the shipped embed-24 int8 model (weights/, TFGRASP_FIRMWARE_MODEL
+# Models: the reference-trained embed-24 int8 model (weights/, TFGRASP_FIRMWARE_MODEL
 # overrides the file name) on Cornell frames of $TFGRASP_SHARED/data/cornell/01
-# (default ../shared beside the repository), and an int8 model with random weights
+# (default ../shared beside the repository), an int8 model with random weights
 # (`tfgrasp-quantize random-checkpoint`, converted to int8 calibrated on two Cornell
-# frames). Fails, never skips, when data or QEMU is missing.
+# frames), and the runner's default model (pixel-shuffle layout) on one frame.
+# Fails, never skips, when data or QEMU is missing.
 set -euo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
@@ -68,4 +69,6 @@ check "$model" "$cornell/pcd0100d.tiff"
 check "$model" "$cornell/pcd0150d.tiff"
 check "$model" "$cornell/pcd0121d.tiff" 250,300
 check "$tmp/random.tfg" "$cornell/pcd0110d.tiff"
+# The runner's default model: our own network, of the pixel-shuffle PatchExpand layout.
+check "$repo/weights/tfgrasp_c24_d_simmix.int8.tfg" "$cornell/pcd0137d.tiff"
 exit $failed
