@@ -7,7 +7,6 @@ use tfgrasp_core::postprocess::PostParams;
 use tfgrasp_core::{Engine, Grasp, Model, Precision};
 use tfgrasp_host::blob::AlignedBlob;
 use tfgrasp_quantize::calibrate::{Calibrator, Method};
-use tfgrasp_quantize::dataset::{list_samples, load_sample, DatasetSpec};
 
 const HEADS: [&str; 4] = ["pos", "cos", "sin", "width"];
 /// fp16: max-abs tolerance on the four heads.
@@ -42,21 +41,6 @@ fn top1(model: &Model<'_>, input: &[f32]) -> Option<Grasp> {
         .unwrap()
         .first()
         .copied()
-}
-
-fn cosine(a: &[f32], b: &[f32]) -> f64 {
-    let (mut ab, mut aa, mut bb) = (0.0f64, 0.0f64, 0.0f64);
-    for (x, y) in a.iter().zip(b) {
-        ab += f64::from(*x) * f64::from(*y);
-        aa += f64::from(*x) * f64::from(*x);
-        bb += f64::from(*y) * f64::from(*y);
-    }
-    ab / (aa.sqrt() * bb.sqrt())
-}
-
-fn angle_diff(a: f32, b: f32) -> f32 {
-    let d = (a - b).rem_euclid(std::f32::consts::PI);
-    d.min(std::f32::consts::PI - d)
 }
 
 #[test]
@@ -104,20 +88,6 @@ fn minmax_int8(folder: &str, inputs: &[Vec<f32>]) -> AlignedBlob {
     cal.observe_inputs(&model, inputs.iter().map(Vec::as_slice))
         .unwrap();
     blob(folder, Precision::Int8, Some(&cal.scales(Method::MinMax)))
-}
-
-/// Depth inputs of the first Cornell samples that are not fixture samples.
-fn cornell_calibration_inputs(count: usize, exclude: &[String]) -> Vec<Vec<f32>> {
-    let spec: DatasetSpec = format!("cornell:{}", shared_dir().join("data/cornell").display())
-        .parse()
-        .unwrap();
-    list_samples(&spec)
-        .unwrap()
-        .iter()
-        .filter(|s| !exclude.contains(&s.id))
-        .take(count)
-        .map(|s| load_sample(s, 1).unwrap().input)
-        .collect()
 }
 
 fn check_int8(folder: &str, calibration: &[Vec<f32>], check_grasps: bool) {

@@ -24,7 +24,6 @@ use tfgrasp_quantize::calibrate::{Calibrator, Method};
 use tfgrasp_quantize::checkpoint::random::random_checkpoint;
 use tfgrasp_quantize::checkpoint::{self, Checkpoint};
 use tfgrasp_quantize::convert::build_blob;
-use tfgrasp_quantize::dataset::{list_samples, load_sample, DatasetSpec};
 
 const SEED: u64 = 14;
 const HEADS: [&str; 4] = ["pos", "cos", "sin", "width"];
@@ -97,21 +96,6 @@ fn run(model: &Model<'_>, k: Kernels, input: &[f32]) -> (HashMap<String, Vec<f32
     engine.infer_observed(&mut rec).unwrap();
     let grasps = engine.detect::<5>(&PostParams::default()).unwrap().to_vec();
     (rec.tensors, grasps)
-}
-
-fn cosine(a: &[f32], b: &[f32]) -> f64 {
-    let (mut ab, mut aa, mut bb) = (0.0f64, 0.0f64, 0.0f64);
-    for (x, y) in a.iter().zip(b) {
-        ab += f64::from(*x) * f64::from(*y);
-        aa += f64::from(*x) * f64::from(*x);
-        bb += f64::from(*y) * f64::from(*y);
-    }
-    ab / (aa.sqrt() * bb.sqrt())
-}
-
-fn angle_diff(a: f32, b: f32) -> f32 {
-    let d = (a - b).rem_euclid(std::f32::consts::PI);
-    d.min(std::f32::consts::PI - d)
 }
 
 /// (row, col, angle, length, quality) of the fixture's grasps.
@@ -203,20 +187,6 @@ fn fp16_shuffle_heads_stay_within_tolerance() {
     }
 }
 
-/// Depth inputs of the first Cornell samples other than pcd0100 (the test input).
-fn calibration_inputs(count: usize) -> Vec<Vec<f32>> {
-    let spec: DatasetSpec = format!("cornell:{}", shared_dir().join("data/cornell").display())
-        .parse()
-        .unwrap();
-    list_samples(&spec)
-        .unwrap()
-        .iter()
-        .filter(|s| s.id != "pcd0100")
-        .take(count)
-        .map(|s| load_sample(s, 1).unwrap().input)
-        .collect()
-}
-
 #[test]
 fn int8_shuffle_heads_track_python() {
     let fx = fixture();
@@ -225,7 +195,7 @@ fn int8_shuffle_heads_track_python() {
     let reference = f32_blob(&ck);
     let mut cal = Calibrator::default();
     let f32_model = Model::from_bytes(reference.as_bytes()).unwrap();
-    let inputs = calibration_inputs(8);
+    let inputs = cornell_calibration_inputs(8, &["pcd0100".to_string()]);
     cal.observe_inputs(&f32_model, inputs.iter().map(Vec::as_slice))
         .unwrap();
     let blob = build_blob(

@@ -9,6 +9,7 @@ use tfgrasp_core::{Engine, Model, ModelConfig, Precision};
 use tfgrasp_host::blob::AlignedBlob;
 use tfgrasp_quantize::checkpoint;
 use tfgrasp_quantize::convert::build_blob;
+use tfgrasp_quantize::dataset::{list_samples, load_sample, DatasetSpec};
 
 /// `$TFGRASP_SHARED`, or `../shared` beside the workspace. Panics (fails the
 /// test) with the path when it is missing: CI must not skip parity.
@@ -156,6 +157,23 @@ pub fn max_abs(a: &[f32], b: &[f32]) -> f32 {
         .fold(0.0, f32::max)
 }
 
+/// Cosine similarity of two maps, accumulated in f64.
+pub fn cosine(a: &[f32], b: &[f32]) -> f64 {
+    let (mut ab, mut aa, mut bb) = (0.0f64, 0.0f64, 0.0f64);
+    for (x, y) in a.iter().zip(b) {
+        ab += f64::from(*x) * f64::from(*y);
+        aa += f64::from(*x) * f64::from(*x);
+        bb += f64::from(*y) * f64::from(*y);
+    }
+    ab / (aa.sqrt() * bb.sqrt())
+}
+
+/// Difference of two grasp angles modulo pi (a grasp is symmetric), in `[0, pi/2]`.
+pub fn angle_diff(a: f32, b: f32) -> f32 {
+    let d = (a - b).rem_euclid(std::f32::consts::PI);
+    d.min(std::f32::consts::PI - d)
+}
+
 /// Runs `model` on a fixture input with a recorder attached.
 pub fn run_recorded(model: &Model<'_>, fixtures: &HashMap<String, Fixture>) -> (Recorder, Vec<u8>) {
     let mut arena = vec![0u8; model.plan().arena_bytes()];
@@ -168,4 +186,19 @@ pub fn run_recorded(model: &Model<'_>, fixtures: &HashMap<String, Fixture>) -> (
         engine.infer_observed(&mut rec).expect("inference runs");
     }
     (rec, arena)
+}
+
+/// Network inputs of the first `count` Cornell samples whose ids are not in
+/// `exclude` (calibration data).
+pub fn cornell_calibration_inputs(count: usize, exclude: &[String]) -> Vec<Vec<f32>> {
+    let spec: DatasetSpec = format!("cornell:{}", shared_dir().join("data/cornell").display())
+        .parse()
+        .unwrap();
+    list_samples(&spec)
+        .unwrap()
+        .iter()
+        .filter(|s| !exclude.contains(&s.id))
+        .take(count)
+        .map(|s| load_sample(s, 1).unwrap().input)
+        .collect()
 }
