@@ -47,6 +47,10 @@ RECIPES = {
     "c24s-norot-mix": ["--embed", "24", "--steps", "3000", "--bf16", "--input-scale", "10",
                        "--shuffle", "--no-rotate", "--sim-scenes", "2000", "--sim-fraction",
                        "0.5"],
+    # c24s-norot-mix trained twice as long (the cosine schedule spans the 6000 steps).
+    "c24s-norot-mix-6k": ["--embed", "24", "--steps", "6000", "--bf16", "--input-scale", "10",
+                          "--shuffle", "--no-rotate", "--sim-scenes", "2000", "--sim-fraction",
+                          "0.5"],
     # c24s-norot-mix with cos, sin and width scored against the best-matching rectangle
     # where rectangles overlap (train.best_label_loss).
     "c24s-norot-mix-best": ["--embed", "24", "--steps", "3000", "--bf16", "--input-scale",
