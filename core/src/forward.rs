@@ -239,7 +239,7 @@ fn layer_norm_rows(rows: &mut [f32], dim: usize, norm: &Norm<'_>, eps: f32) {
         }
         for ((x, mean), inv) in tile.chunks_exact(dim).zip(mean).zip(&mut inv) {
             let var = sum_by(dim, |i| (x[i] - mean) * (x[i] - mean)) / n;
-            *inv = 1.0 / libm::sqrtf(var + eps);
+            *inv = inv_sqrt(var + eps);
         }
         for ((x, mean), inv) in tile.chunks_exact_mut(dim).zip(mean).zip(inv) {
             for ((v, g), b) in x.iter_mut().zip(norm.gain).zip(norm.bias) {
@@ -247,6 +247,43 @@ fn layer_norm_rows(rows: &mut [f32], dim: usize, norm: &Norm<'_>, eps: f32) {
             }
         }
     }
+}
+
+/// `1 / sqrt(v)` for the LayerNorms (with the `micromath-invsqrt` feature its
+/// `invsqrt`: one subtraction on the bits, within about 5%).
+#[inline(always)]
+fn inv_sqrt(v: f32) -> f32 {
+    #[cfg(feature = "micromath-invsqrt")]
+    {
+        return <f32 as micromath::F32Ext>::invsqrt(v);
+    }
+    #[allow(unreachable_code)]
+    {
+        1.0 / sqrt(v)
+    }
+}
+
+/// `sqrt(v)`, correctly rounded as IEEE 754 defines it: `libm::sqrtf`, or on
+/// an Arm FPU its `VSQRT.F32`, the same bits in one instruction (libm's is
+/// software there, about 60 instructions).
+#[inline(always)]
+fn sqrt(v: f32) -> f32 {
+    #[cfg(tfgrasp_arm_fpu)]
+    {
+        let r: f32;
+        // SAFETY: one FPU register operation, no memory access.
+        unsafe {
+            core::arch::asm!(
+                "vsqrt.f32 {r}, {v}",
+                v = in(sreg) v,
+                r = lateout(sreg) r,
+                options(pure, nomem, nostack, preserves_flags),
+            );
+        }
+        return r;
+    }
+    #[allow(unreachable_code)]
+    libm::sqrtf(v)
 }
 
 /// Converts a row to kernel input at a fixed (calibrated) scale.
@@ -317,8 +354,20 @@ fn band(p: usize, side: usize) -> u8 {
 /// of the row's largest) cannot move a softmax row's f32 sums, and keeping it
 /// would make the probabilities and their products with the values subnormal,
 /// which x86 CPUs compute about a hundred times slower.
+///
+/// The `micromath-exp` feature puts micromath's `exp` here instead (measured
+/// and not used by default: more instructions, less accurate; README).
 #[inline(always)]
 fn exp(x: f32) -> f32 {
+    #[cfg(feature = "micromath-exp")]
+    {
+        return if x < EXP_CUTOFF {
+            0.0
+        } else {
+            <f32 as micromath::F32Ext>::exp(x)
+        };
+    }
+    #[allow(unreachable_code)]
     let cut = x < EXP_CUTOFF;
     let x = x.max(EXP_CUTOFF);
     // Round to nearest by adding and subtracting 1.5 * 2^23 (|x log2 e| < 2^22).
@@ -407,7 +456,7 @@ fn window_head<N: Numerics>(
     let (q, rest) = qkv.split_at_mut(n * hd);
     let (kt, v) = rest.split_at_mut(n * hd);
     let (q, kt, v) = (&mut q[..n * hd], &kt[..n * hd], &v[..n * hd]);
-    let q_scale = 1.0 / libm::sqrtf(hd as f32);
+    let q_scale = 1.0 / sqrt(hd as f32);
     for x in q.iter_mut() {
         *x *= q_scale;
     }
@@ -491,18 +540,10 @@ fn scores_block<const R: usize>(
         }
     }
     let mut max = [f32::NEG_INFINITY; R];
-    for (r, (acc, max)) in acc.iter_mut().zip(&mut max).enumerate() {
-        let t1 = t1 + r;
-        let (i1, j1) = (t1 / WINDOW, t1 % WINDOW);
-        for (t2, logit) in acc.iter_mut().enumerate() {
-            let (i2, j2) = (t2 / WINDOW, t2 % WINDOW);
-            let rel = (i1 + WINDOW - 1 - i2) * (2 * WINDOW - 1) + (j1 + WINDOW - 1 - j2);
-            *logit += blk.relative_bias[rel * heads + h];
-            if region[t1] != region[t2] {
-                *logit += MASKED;
-            }
-            *max = max.max(*logit);
-        }
+    if cfg!(tfgrasp_arm_fpu) {
+        bias_mask_max(blk.relative_bias, heads, h, region, t1, &mut acc, &mut max);
+    } else {
+        bias_mask_max_portable(blk.relative_bias, heads, h, region, t1, &mut acc, &mut max);
     }
     let mut inv_sum = [0.0f32; R];
     for ((acc, max), inv_sum) in acc.iter_mut().zip(max).zip(&mut inv_sum) {
@@ -518,6 +559,83 @@ fn scores_block<const R: usize>(
         }
     }
     R
+}
+
+/// Adds the relative-position bias and the shift mask to rows `t1..t1 + R`
+/// of a head's logits and takes each row's largest (from `max`'s values).
+#[inline(always)]
+fn bias_mask_max_portable<const R: usize>(
+    relative_bias: &[f32],
+    heads: usize,
+    h: usize,
+    region: &[u8; WINDOW_TOKENS],
+    t1: usize,
+    acc: &mut [[f32; WINDOW_TOKENS]; R],
+    max: &mut [f32; R],
+) {
+    for (r, (acc, max)) in acc.iter_mut().zip(max.iter_mut()).enumerate() {
+        let t1 = t1 + r;
+        let (i1, j1) = (t1 / WINDOW, t1 % WINDOW);
+        for (t2, logit) in acc.iter_mut().enumerate() {
+            let (i2, j2) = (t2 / WINDOW, t2 % WINDOW);
+            let rel = (i1 + WINDOW - 1 - i2) * (2 * WINDOW - 1) + (j1 + WINDOW - 1 - j2);
+            *logit += relative_bias[rel * heads + h];
+            if region[t1] != region[t2] {
+                *logit += MASKED;
+            }
+            *max = max.max(*logit);
+        }
+    }
+}
+
+/// [`bias_mask_max_portable`] with the bias indices walked along each row of
+/// the window instead of divided out of every key's index: the same
+/// operations on each logit in the same order, so the same bits (tested on
+/// the host), without the division and bounds checks per key that took
+/// most of the portable loop's instructions on a Cortex-M7. Out of line: one
+/// copy for all call sites (flash).
+#[inline(never)]
+fn bias_mask_max<const R: usize>(
+    relative_bias: &[f32],
+    heads: usize,
+    h: usize,
+    region: &[u8; WINDOW_TOKENS],
+    t1: usize,
+    acc: &mut [[f32; WINDOW_TOKENS]; R],
+    max: &mut [f32; R],
+) {
+    const SPAN: usize = 2 * WINDOW - 1;
+    if h >= heads || relative_bias.len() < SPAN * SPAN * heads {
+        return bias_mask_max_portable(relative_bias, heads, h, region, t1, acc, max);
+    }
+    for (r, (acc, max)) in acc.iter_mut().zip(max.iter_mut()).enumerate() {
+        let t1 = t1 + r;
+        let (i1, j1) = (t1 / WINDOW, t1 % WINDOW);
+        let own = region[t1];
+        let mut m = *max;
+        for (i2, (logits, regions)) in acc
+            .chunks_exact_mut(WINDOW)
+            .zip(region.chunks_exact(WINDOW))
+            .enumerate()
+        {
+            // Key (i2, j2) takes bias row (i1 + 6 - i2) * 13 + j1 + 6 - j2:
+            // the 7 rows from `low` in reverse.
+            let low = (i1 + WINDOW - 1 - i2) * SPAN + j1;
+            let bias = &relative_bias[low * heads..(low + WINDOW) * heads];
+            for ((logit, reg), b) in logits
+                .iter_mut()
+                .zip(regions)
+                .zip(bias.chunks_exact(heads).rev())
+            {
+                *logit += b[h];
+                if *reg != own {
+                    *logit += MASKED;
+                }
+                m = m.max(*logit);
+            }
+        }
+        *max = m;
+    }
 }
 
 /// Rows `t..t + R`, columns `j..j + L` of `P v` (`p` is P transposed, `49 x 49`; `v` is
@@ -1272,7 +1390,7 @@ impl FoldedHeads {
         }
         for ((x, mean), inv_std) in x.chunks_exact(c).zip(mean).zip(&mut inv_std) {
             let var = sum_by(c, |i| (x[i] - mean) * (x[i] - mean)) / n;
-            *inv_std = 1.0 / libm::sqrtf(var + eps);
+            *inv_std = inv_sqrt(var + eps);
         }
         for (((x, mean), inv_std), out) in x.chunks_exact(c).zip(mean).zip(inv_std).zip(out) {
             let dots = self.dots(x);
@@ -1413,6 +1531,44 @@ fn heads<N: Numerics, O: Observer>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn walked_bias_indices_match_the_portable_loop() {
+        const HEADS: usize = 4;
+        let heads = HEADS;
+        let mut seed = 12345u32;
+        let mut next = move || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32 * 20.0 - 10.0
+        };
+        let mut bias = [0.0f32; 169 * HEADS];
+        for b in bias.iter_mut() {
+            *b = next();
+        }
+        for shifted in [false, true] {
+            // The last window of a 14 x 14 grid spans all shift regions.
+            let (_, region) = window_tokens(1, 1, 14, shifted);
+            for h in 0..heads {
+                for t1 in [0, 3, 25, 46] {
+                    let mut a = [[0.0f32; WINDOW_TOKENS]; 3];
+                    for v in a.iter_mut().flatten() {
+                        *v = next();
+                    }
+                    let mut b = a;
+                    let (mut ma, mut mb) = ([f32::NEG_INFINITY; 3], [f32::NEG_INFINITY; 3]);
+                    bias_mask_max(&bias, heads, h, &region, t1, &mut a, &mut ma);
+                    bias_mask_max_portable(&bias, heads, h, &region, t1, &mut b, &mut mb);
+                    let same = a
+                        .iter()
+                        .flatten()
+                        .zip(b.iter().flatten())
+                        .all(|(x, y)| x.to_bits() == y.to_bits());
+                    assert!(same, "{shifted} {h} {t1}");
+                    assert_eq!(ma.map(f32::to_bits), mb.map(f32::to_bits));
+                }
+            }
+        }
+    }
 
     #[test]
     fn softmax_exp_is_accurate() {

@@ -169,14 +169,18 @@ pub fn quantize_i8(value: f32, inv_scale: f32) -> i8 {
 
 /// [`quantize_i8`] without branches, the same result for every input (what
 /// an Arm FPU runs, `VCVT.S32.F32` being a saturating truncation with NaN to
-/// 0): the half gets `q`'s sign bit, and a saturating truncation then an
-/// integer clamp replace the float clamps (for `q = -0.0`, -0.5 truncates to
-/// 0 as +0.5 does).
+/// 0): `|q| + 0.5` rounds as `q ± 0.5` does, mirrored (round to nearest
+/// is symmetric), so the magnitude is its saturating truncation clamped to
+/// 127 (`USAT`; NaN gives 0), and `q`'s sign bit then negates it (`EOR`
+/// and `SUB` with the bit spread by an arithmetic shift): 10 instructions
+/// an element on a Cortex-M7, where the half taking `q`'s sign bit and a
+/// signed clamp took 15.
 #[inline(always)]
 pub fn quantize_i8_branch_free(value: f32, inv_scale: f32) -> i8 {
     let q = value * inv_scale;
-    let half = f32::from_bits((q.to_bits() & 0x8000_0000) | 0.5f32.to_bits());
-    ((q + half) as i32).clamp(-128, 127).max(-127) as i8
+    let magnitude = ((q.abs() + 0.5) as i32).clamp(0, 127);
+    let sign = (q.to_bits() as i32) >> 31;
+    ((magnitude ^ sign) - sign) as i8
 }
 
 impl Numerics for Int8 {
@@ -218,7 +222,15 @@ impl Numerics for Int8 {
                 // A plain comparison (a single max instruction): the lanes
                 // start at 0 and `abs` is never -0, so this is `f32::max`.
                 let a = v.abs();
-                *m = if a > *m { a } else { *m };
+                // On an Arm FPU `f32::max` is one `VMAXNM`, where the
+                // comparison takes three (`VCMP`, `VMRS`, `VSEL`).
+                *m = if cfg!(tfgrasp_arm_fpu) {
+                    m.max(a)
+                } else if a > *m {
+                    a
+                } else {
+                    *m
+                };
             }
         }
         let tail = chunks
