@@ -199,6 +199,24 @@ struct LayerBufs<'b, N: Numerics> {
     tile_out: &'b mut [f32],
 }
 
+#[cfg(target_arch = "x86_64")]
+mod x86;
+
+/// Whether the float steps run in the AVX-512 build (where the x86 window
+/// attention may run).
+#[inline(always)]
+fn avx512_floats(kernels: &Kernels) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        kernels.float_build() == FloatBuild::X86Avx512
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = kernels;
+        false
+    }
+}
+
 /// Lanes of the partial sums in [`sum_by`], so that reductions vectorise.
 const LANES: usize = 8;
 
@@ -402,6 +420,7 @@ fn window_head<N: Numerics>(
     window_out: &mut [N::KernelIn],
     dim: usize,
     inv_att: f32,
+    (avx512, shifted): (bool, bool),
 ) {
     let n = WINDOW_TOKENS;
     let (q, rest) = qkv.split_at_mut(n * hd);
@@ -411,11 +430,36 @@ fn window_head<N: Numerics>(
     for x in q.iter_mut() {
         *x *= q_scale;
     }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (avx512, shifted);
+    #[cfg(target_arch = "x86_64")]
+    if avx512 {
+        let bias = blk.relative_bias;
+        let mut head_bias = [0.0f32; x86::RELATIVE];
+        for (i, b) in head_bias.iter_mut().enumerate() {
+            *b = bias.get(i * heads + h).copied().unwrap_or(0.0);
+        }
+        let p = &mut scores[..n * n];
+        // SAFETY: `avx512` is only set with the AVX-512 float build, whose
+        // kernels require AVX-512 F.
+        if unsafe { x86::head(q, kt, v, hd, &head_bias, region, shifted, p) } {
+            for r in 0..n {
+                kernel_row::<N>(
+                    &q[r * hd..][..hd],
+                    inv_att,
+                    &mut window_out[r * dim + h * hd..][..hd],
+                );
+            }
+            return;
+        }
+    }
     let mut t1 = 0;
     while t1 < n {
         t1 += match n - t1 {
-            QK_ROWS.. => scores_block::<QK_ROWS>(blk, h, heads, hd, region, q, kt, scores, t1),
-            _ => scores_block::<1>(blk, h, heads, hd, region, q, kt, scores, t1),
+            QK_ROWS.. => {
+                scores_block::<QK_ROWS>(blk.relative_bias, h, heads, hd, region, q, kt, scores, t1)
+            }
+            _ => scores_block::<1>(blk.relative_bias, h, heads, hd, region, q, kt, scores, t1),
         };
     }
     // out = P v into q's space (`scores` holds P transposed), blocks of rows by columns.
@@ -462,7 +506,7 @@ const PV_ROWS: usize = 4;
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn scores_block<const R: usize>(
-    blk: &Block<'_, impl Copy>,
+    relative_bias: &[f32],
     h: usize,
     heads: usize,
     hd: usize,
@@ -497,7 +541,7 @@ fn scores_block<const R: usize>(
         for (t2, logit) in acc.iter_mut().enumerate() {
             let (i2, j2) = (t2 / WINDOW, t2 % WINDOW);
             let rel = (i1 + WINDOW - 1 - i2) * (2 * WINDOW - 1) + (j1 + WINDOW - 1 - j2);
-            *logit += blk.relative_bias[rel * heads + h];
+            *logit += relative_bias[rel * heads + h];
             if region[t1] != region[t2] {
                 *logit += MASKED;
             }
@@ -565,6 +609,7 @@ fn attention<N: Numerics, O: Observer>(
     let s_att = ctx.scales.scale(pt(BlockSite::Attention));
     let att_scales = [s_att; WINDOW_TOKENS];
     let windows = side / WINDOW;
+    let avx512 = avx512_floats(ctx.kernels);
     for wr in 0..windows {
         for wc in 0..windows {
             let (token, region) = window_tokens(wr, wc, side, shifted);
@@ -626,6 +671,7 @@ fn attention<N: Numerics, O: Observer>(
                     bufs.window_out,
                     dim,
                     1.0 / s_att,
+                    (avx512, shifted),
                 );
             }
             // The attention output exists only as kernel input; rebuild f32
@@ -641,7 +687,7 @@ fn attention<N: Numerics, O: Observer>(
             }
             let mut start = 0;
             while start < n {
-                let m = TILE_ROWS.min(n - start);
+                let m = WIDE_ROWS.min(n - start);
                 let out = &mut bufs.tile_out[..m * dim];
                 let a = &bufs.window_out[start * dim..(start + m) * dim];
                 N::gemm(
@@ -664,6 +710,13 @@ fn attention<N: Numerics, O: Observer>(
         }
     }
 }
+
+/// Rows per product where the layer's output is only `dim` wide (the
+/// attention projection, the skip-concat linear): the tiles hold
+/// [`TILE_ROWS`] rows of the MLP's hidden layer (`MLP_RATIO * dim` wide), so
+/// `MLP_RATIO` times as many rows of `dim`, and each product packs its
+/// weights for that many rows.
+const WIDE_ROWS: usize = TILE_ROWS * MLP_RATIO;
 
 /// The MLP half of a Swin block, a tile of tokens at a time, in place on `x`.
 #[inline(always)]
@@ -874,8 +927,8 @@ fn concat<N: Numerics, O: Observer>(
     );
     let mut start = 0;
     while start < tokens {
-        let m = TILE_ROWS.min(tokens - start);
-        let mut scales = [0.0f32; TILE_ROWS];
+        let m = WIDE_ROWS.min(tokens - start);
+        let mut scales = [0.0f32; WIDE_ROWS];
         let out = &mut bufs.tile_out[..m * dim];
         for (src, w, accumulate) in [(&*x, &w_x, false), (skip, &w_skip, true)] {
             src.to_kernel(start, dim, &mut bufs.tile_in[..m * dim], &mut scales[..m]);
