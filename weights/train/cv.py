@@ -56,6 +56,10 @@ RECIPES = {
     "c24s-norot-mix-best": ["--embed", "24", "--steps", "3000", "--bf16", "--input-scale",
                             "10", "--shuffle", "--no-rotate", "--sim-scenes", "2000",
                             "--sim-fraction", "0.5", "--grasp-loss", "best"],
+    # c24s-norot-mix at the paper's width (embed 48): the recipe the shipped embed-48 model needs.
+    "c48s-norot-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--input-scale", "10",
+                       "--shuffle", "--no-rotate", "--sim-scenes", "2000", "--sim-fraction",
+                       "0.5"],
     "c48-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
 }
