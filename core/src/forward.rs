@@ -842,7 +842,43 @@ fn attention<N: Numerics, O: Observer>(
 /// weights for that many rows.
 const WIDE_ROWS: usize = TILE_ROWS * MLP_RATIO;
 
-/// The MLP half of a Swin block, a tile of tokens at a time, in place on `x`.
+/// Rows per block of [`mlp`]: [`TILE_ROWS`], or with the AVX-512 VNNI
+/// kernels (which pack each weight panel once per product, so a block of 8
+/// rows packs both MLP weights every 8 tokens) as many whole tiles, up to
+/// [`WIDE_ROWS`], as the attention's `qkv` scratch (idle during the MLP)
+/// holds of the f32 hidden layer, with the hidden layer's kernel input in
+/// `tile_out` ([`mlp`]). In int8 that is 32 rows in stage 0 and 16 in stage 1;
+/// the float precisions' kernel input does not fit, so they keep 8.
+#[inline(always)]
+fn mlp_rows<N: Numerics>(bufs: &LayerBufs<'_, N>, dim: usize, wide: bool) -> usize {
+    let hidden = (MLP_RATIO * dim).max(1);
+    let fits = [
+        bufs.qkv.len() / hidden,
+        core::mem::size_of_val(&*bufs.tile_out) / (hidden * core::mem::size_of::<N::KernelIn>()),
+        bufs.tile_out.len() / dim.max(1),
+        bufs.tile_in.len() / dim.max(1),
+    ];
+    let rows = fits.into_iter().fold(WIDE_ROWS, usize::min);
+    if wide && rows > TILE_ROWS {
+        rows - rows % TILE_ROWS
+    } else {
+        TILE_ROWS
+    }
+}
+
+/// `tile_out`'s bytes as kernel input (the wide [`mlp`] blocks' hidden layer).
+#[inline(always)]
+fn tile_out_as_kernel_in<N: Numerics>(tile_out: &mut [f32]) -> &mut [N::KernelIn] {
+    typed(bytemuck::cast_slice_mut(tile_out))
+}
+
+/// The MLP half of a Swin block, [`mlp_rows`] tokens at a time, in place on `x`.
+///
+/// A block of 8 rows keeps everything in the tiles (LayerNorm rows, the f32
+/// hidden layer and the output in `tile_out`, the kernel inputs in
+/// `tile_in`); a wider block puts the f32 hidden layer and the output in
+/// `qkv` and the hidden layer's kernel input in `tile_out`. Rows are
+/// independent, so every block width gives the same bits.
 #[inline(always)]
 fn mlp<N: Numerics, O: Observer>(
     ctx: &mut Ctx<'_, O>,
@@ -854,10 +890,12 @@ fn mlp<N: Numerics, O: Observer>(
     bufs: &mut LayerBufs<'_, N>,
 ) {
     let hidden = MLP_RATIO * dim;
+    let block_rows = mlp_rows(bufs, dim, avx512_floats(ctx.kernels));
+    let wide = block_rows > TILE_ROWS;
     let mut start = 0;
     while start < tokens {
-        let m = TILE_ROWS.min(tokens - start);
-        let mut row_scales = [0.0f32; TILE_ROWS];
+        let m = block_rows.min(tokens - start);
+        let mut row_scales = [0.0f32; WIDE_ROWS];
         let rows = &mut bufs.tile_out[..m * dim];
         for (r, row) in rows.chunks_exact_mut(dim).enumerate() {
             x.load(start + r, row);
@@ -872,7 +910,11 @@ fn mlp<N: Numerics, O: Observer>(
             &mut bufs.tile_in[..m * dim],
             &mut row_scales[..m],
         );
-        let h = &mut bufs.tile_out[..m * hidden];
+        let h = if wide {
+            &mut bufs.qkv[..m * hidden]
+        } else {
+            &mut bufs.tile_out[..m * hidden]
+        };
         N::gemm(
             ctx.kernels,
             &bufs.tile_in[..m * dim],
@@ -888,16 +930,21 @@ fn mlp<N: Numerics, O: Observer>(
             }
             ctx.obs.observe(pt(BlockSite::Hidden), start + r, hr);
         }
-        kernel_rows_scaled::<N>(
-            h,
-            hidden,
-            &mut bufs.tile_in[..m * hidden],
-            &mut row_scales[..m],
-        );
-        let out = &mut bufs.tile_out[..m * dim];
+        // The f32 hidden layer becomes kernel input, then its buffer takes the output.
+        let (h, h_in): (&mut [f32], &mut [N::KernelIn]) = if wide {
+            (
+                &mut bufs.qkv[..],
+                tile_out_as_kernel_in::<N>(&mut bufs.tile_out[..]),
+            )
+        } else {
+            (&mut bufs.tile_out[..], &mut bufs.tile_in[..])
+        };
+        let h_in = &mut h_in[..m * hidden];
+        kernel_rows_scaled::<N>(&h[..m * hidden], hidden, h_in, &mut row_scales[..m]);
+        let out = &mut h[..m * dim];
         N::gemm(
             ctx.kernels,
-            &bufs.tile_in[..m * hidden],
+            h_in,
             &row_scales[..m],
             m,
             &blk.fc2.weight,
