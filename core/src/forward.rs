@@ -418,6 +418,9 @@ const EXP_CUTOFF: f32 = -30.0;
 /// Logit added to a masked pair, as the reference's `attn_mask`.
 const MASKED: f32 = -100.0;
 
+/// Relative-position offsets of a 7x7 window (each head's biases).
+const RELATIVE: usize = (2 * WINDOW - 1) * (2 * WINDOW - 1);
+
 /// Geometry of one Swin block's input.
 #[derive(Clone, Copy)]
 struct Layout {
@@ -462,6 +465,9 @@ fn window_tokens(
 /// vectorised across outputs (the 49 keys of a query, the `hd` columns of an
 /// output row). So the float results do not depend on the kernels or the
 /// target's vector width.
+///
+/// With `head_bias` (the head's relative-position biases, contiguous) the
+/// x86 AVX-512 head runs it (same bits); without, the portable loops.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn window_head<N: Numerics>(
@@ -475,7 +481,7 @@ fn window_head<N: Numerics>(
     window_out: &mut [N::KernelIn],
     dim: usize,
     inv_att: f32,
-    (avx512, shifted): (bool, bool),
+    (head_bias, shifted): (Option<&[f32; RELATIVE]>, bool),
 ) {
     let n = WINDOW_TOKENS;
     let (q, rest) = qkv.split_at_mut(n * hd);
@@ -486,18 +492,13 @@ fn window_head<N: Numerics>(
         *x *= q_scale;
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (avx512, shifted);
+    let _ = (head_bias, shifted);
     #[cfg(target_arch = "x86_64")]
-    if avx512 {
-        let bias = blk.relative_bias;
-        let mut head_bias = [0.0f32; x86::RELATIVE];
-        for (i, b) in head_bias.iter_mut().enumerate() {
-            *b = bias.get(i * heads + h).copied().unwrap_or(0.0);
-        }
+    if let Some(head_bias) = head_bias {
         let p = &mut scores[..n * n];
-        // SAFETY: `avx512` is only set with the AVX-512 float build, whose
-        // kernels require AVX-512 F.
-        if unsafe { x86::head(q, kt, v, hd, &head_bias, region, shifted, p) } {
+        // SAFETY: `head_bias` is only given with the AVX-512 float build
+        // (`attention`), whose kernels require AVX-512 F.
+        if unsafe { x86::head(q, kt, v, hd, head_bias, region, shifted, p) } {
             for r in 0..n {
                 kernel_row::<N>(
                     &q[r * hd..][..hd],
@@ -733,7 +734,12 @@ fn attention<N: Numerics, O: Observer>(
     let s_att = ctx.scales.scale(pt(BlockSite::Attention));
     let att_scales = [s_att; WINDOW_TOKENS];
     let windows = side / WINDOW;
-    let avx512 = avx512_floats(ctx.kernels);
+    // The AVX-512 head takes each head's biases contiguously: gathered once per block.
+    #[cfg(target_arch = "x86_64")]
+    let head_biases =
+        avx512_floats(ctx.kernels).then(|| x86::head_biases(blk.relative_bias, heads));
+    #[cfg(not(target_arch = "x86_64"))]
+    let head_biases: Option<[[f32; RELATIVE]; 0]> = None;
     for wr in 0..windows {
         for wc in 0..windows {
             let (token, region) = window_tokens(wr, wc, side, shifted);
@@ -795,7 +801,7 @@ fn attention<N: Numerics, O: Observer>(
                     bufs.window_out,
                     dim,
                     1.0 / s_att,
-                    (avx512, shifted),
+                    (head_biases.as_ref().and_then(|b| b.get(h)), shifted),
                 );
             }
             // The attention output exists only as kernel input; rebuild f32
@@ -842,37 +848,60 @@ fn attention<N: Numerics, O: Observer>(
 /// weights for that many rows.
 const WIDE_ROWS: usize = TILE_ROWS * MLP_RATIO;
 
-/// Rows per block of [`mlp`]: [`TILE_ROWS`], or with the AVX-512 VNNI
-/// kernels (which pack each weight panel once per product, so a block of 8
-/// rows packs both MLP weights every 8 tokens) as many whole tiles, up to
-/// [`WIDE_ROWS`], as the attention's `qkv` scratch (idle during the MLP)
-/// holds of the f32 hidden layer, with the hidden layer's kernel input in
-/// `tile_out` ([`mlp`]). In int8 that is 32 rows in stage 0 and 16 in stage 1;
-/// the float precisions' kernel input does not fit, so they keep 8.
+/// Elements per row that a widened block of a layer ([`block_rows`]) puts
+/// in each scratch buffer; 0 where it puts none.
+#[derive(Clone, Copy, Default)]
+struct RowWidths {
+    /// f32 elements in `qkv`.
+    qkv: usize,
+    /// Kernel-input elements in `tile_out` (through [`tile_out_as_kernel_in`]).
+    tile_out_kernel: usize,
+    /// f32 elements in `tile_out`.
+    tile_out: usize,
+    /// Kernel-input elements in `tile_in`.
+    tile_in: usize,
+}
+
+/// Rows per block of the MLP, the patch merge and the patch expand:
+/// [`TILE_ROWS`], or with the AVX-512 VNNI kernels (which pack each weight
+/// panel once per product, so blocks of 8 rows repack a layer's weights
+/// every 8 tokens) as many whole tiles, up to [`WIDE_ROWS`], as the buffers
+/// hold at `widths`: f32 rows in the attention's `qkv` scratch (idle outside
+/// the attention), kernel input in `tile_out`. In int8 that is 32 rows in
+/// stage 0 and 16 in stage 1; the float precisions' kernel input does not
+/// fit, so they keep 8.
 #[inline(always)]
-fn mlp_rows<N: Numerics>(bufs: &LayerBufs<'_, N>, dim: usize, wide: bool) -> usize {
-    let hidden = (MLP_RATIO * dim).max(1);
-    let fits = [
-        bufs.qkv.len() / hidden,
-        core::mem::size_of_val(&*bufs.tile_out) / (hidden * core::mem::size_of::<N::KernelIn>()),
-        bufs.tile_out.len() / dim.max(1),
-        bufs.tile_in.len() / dim.max(1),
-    ];
-    let rows = fits.into_iter().fold(WIDE_ROWS, usize::min);
-    if wide && rows > TILE_ROWS {
+fn block_rows<N: Numerics>(kernels: &Kernels, bufs: &LayerBufs<'_, N>, widths: RowWidths) -> usize {
+    if !avx512_floats(kernels) {
+        return TILE_ROWS;
+    }
+    let fits = |len: usize, width: usize| len.checked_div(width).unwrap_or(usize::MAX);
+    let kernel_in = core::mem::size_of::<N::KernelIn>();
+    let rows = [
+        fits(bufs.qkv.len(), widths.qkv),
+        fits(
+            core::mem::size_of_val(&*bufs.tile_out),
+            widths.tile_out_kernel * kernel_in,
+        ),
+        fits(bufs.tile_out.len(), widths.tile_out),
+        fits(bufs.tile_in.len(), widths.tile_in),
+    ]
+    .into_iter()
+    .fold(WIDE_ROWS, usize::min);
+    if rows > TILE_ROWS {
         rows - rows % TILE_ROWS
     } else {
         TILE_ROWS
     }
 }
 
-/// `tile_out`'s bytes as kernel input (the wide [`mlp`] blocks' hidden layer).
+/// `tile_out`'s bytes as kernel input (in the widened blocks of [`block_rows`]).
 #[inline(always)]
 fn tile_out_as_kernel_in<N: Numerics>(tile_out: &mut [f32]) -> &mut [N::KernelIn] {
     typed(bytemuck::cast_slice_mut(tile_out))
 }
 
-/// The MLP half of a Swin block, [`mlp_rows`] tokens at a time, in place on `x`.
+/// The MLP half of a Swin block, [`block_rows`] tokens at a time, in place on `x`.
 ///
 /// A block of 8 rows keeps everything in the tiles (LayerNorm rows, the f32
 /// hidden layer and the output in `tile_out`, the kernel inputs in
@@ -890,11 +919,17 @@ fn mlp<N: Numerics, O: Observer>(
     bufs: &mut LayerBufs<'_, N>,
 ) {
     let hidden = MLP_RATIO * dim;
-    let block_rows = mlp_rows(bufs, dim, avx512_floats(ctx.kernels));
-    let wide = block_rows > TILE_ROWS;
+    let widths = RowWidths {
+        qkv: hidden,
+        tile_out_kernel: hidden,
+        tile_out: dim,
+        tile_in: dim,
+    };
+    let block = block_rows(ctx.kernels, bufs, widths);
+    let wide = block > TILE_ROWS;
     let mut start = 0;
     while start < tokens {
-        let m = block_rows.min(tokens - start);
+        let m = block.min(tokens - start);
         let mut row_scales = [0.0f32; WIDE_ROWS];
         let rows = &mut bufs.tile_out[..m * dim];
         for (r, row) in rows.chunks_exact_mut(dim).enumerate() {
@@ -977,7 +1012,10 @@ fn swin_block<N: Numerics, O: Observer>(
     mlp(ctx, blk, pt, x, layout.side * layout.side, layout.dim, bufs);
 }
 
-/// Patch merging of encoder stage `s`: `x` (side, dim) into `dst` (side/2, 2 dim).
+/// Patch merging of encoder stage `s`: `x` (side, dim) into `dst` (side/2, 2 dim),
+/// [`block_rows`] output tokens at a time: the f32 rows in `tile_out` and
+/// the kernel input in `tile_in`, or in a widened block the f32 rows in
+/// `qkv` and the kernel input in `tile_out`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn merge<N: Numerics, O: Observer>(
@@ -993,11 +1031,26 @@ fn merge<N: Numerics, O: Observer>(
     let out_side = side / 2;
     let tokens = out_side * out_side;
     let (k, n) = (4 * dim, 2 * dim);
+    let widths = RowWidths {
+        qkv: k,
+        tile_out_kernel: k,
+        ..RowWidths::default()
+    };
+    let block = block_rows(ctx.kernels, bufs, widths);
     let mut start = 0;
     while start < tokens {
-        let m = TILE_ROWS.min(tokens - start);
-        let mut row_scales = [0.0f32; TILE_ROWS];
-        let rows = &mut bufs.tile_out[..m * k];
+        let m = block.min(tokens - start);
+        let mut row_scales = [0.0f32; WIDE_ROWS];
+        // The f32 rows' buffer takes the output once they are kernel input.
+        let (rows, a): (&mut [f32], &mut [N::KernelIn]) = if block > TILE_ROWS {
+            (
+                &mut bufs.qkv[..],
+                tile_out_as_kernel_in::<N>(&mut bufs.tile_out[..]),
+            )
+        } else {
+            (&mut bufs.tile_out[..], &mut bufs.tile_in[..])
+        };
+        let (rows, a) = (&mut rows[..m * k], &mut a[..m * k]);
         for (r, row) in rows.chunks_exact_mut(k).enumerate() {
             let o = start + r;
             let (orow, ocol) = (o / out_side, o % out_side);
@@ -1013,11 +1066,11 @@ fn merge<N: Numerics, O: Observer>(
         for (r, row) in rows.chunks_exact(k).enumerate() {
             ctx.obs.observe(Point::MergeNorm(s), start + r, row);
         }
-        kernel_rows_scaled::<N>(rows, k, &mut bufs.tile_in[..m * k], &mut row_scales[..m]);
-        let out = &mut bufs.tile_out[..m * n];
+        kernel_rows_scaled::<N>(rows, k, a, &mut row_scales[..m]);
+        let out = &mut rows[..m * n];
         N::gemm(
             ctx.kernels,
-            &bufs.tile_in[..m * k],
+            a,
             &row_scales[..m],
             m,
             &mg.reduction,
@@ -1033,7 +1086,10 @@ fn merge<N: Numerics, O: Observer>(
 }
 
 /// Patch expand of decoder step `i`, in place: the `side` x `side` tokens of
-/// `dim` become `2 side` x `2 side` tokens of `dim/2`, placed by `layout`.
+/// `dim` become `2 side` x `2 side` tokens of `dim/2`, placed by `layout`;
+/// [`block_rows`] input tokens at a time: the kernel input in `tile_in` and
+/// the output in `tile_out`, or in a widened block the kernel input in
+/// `tile_out` and the output in `qkv`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn expand<N: Numerics, O: Observer>(
@@ -1052,22 +1108,28 @@ fn expand<N: Numerics, O: Observer>(
     // dim/2), so they land at or after element t * dim (and scale t), beyond
     // the inputs [0, start) still to be read when t >= start. A tile is read
     // completely before any of it is written.
+    let widths = RowWidths {
+        qkv: n,
+        tile_out_kernel: dim,
+        ..RowWidths::default()
+    };
+    let block = block_rows(ctx.kernels, bufs, widths);
     let mut end = tokens;
     while end > 0 {
-        let start = end.saturating_sub(TILE_ROWS);
+        let start = end.saturating_sub(block);
         let m = end - start;
-        let mut scales = [0.0f32; TILE_ROWS];
-        x.to_kernel(start, dim, &mut bufs.tile_in[..m * dim], &mut scales[..m]);
-        let out = &mut bufs.tile_out[..m * n];
-        N::gemm(
-            ctx.kernels,
-            &bufs.tile_in[..m * dim],
-            &scales[..m],
-            m,
-            &ex.expand,
-            out,
-            false,
-        );
+        let mut scales = [0.0f32; WIDE_ROWS];
+        let (a, out): (&mut [N::KernelIn], &mut [f32]) = if block > TILE_ROWS {
+            (
+                tile_out_as_kernel_in::<N>(&mut bufs.tile_out[..]),
+                &mut bufs.qkv[..],
+            )
+        } else {
+            (&mut bufs.tile_in[..], &mut bufs.tile_out[..])
+        };
+        let (a, out) = (&mut a[..m * dim], &mut out[..m * n]);
+        x.to_kernel(start, dim, a, &mut scales[..m]);
+        N::gemm(ctx.kernels, a, &scales[..m], m, &ex.expand, out, false);
         // Each output row holds its token's 4 new tokens, in order.
         layer_norm_rows(out, half, &ex.norm, ctx.eps);
         for (q, row) in out.chunks_exact(half).enumerate() {

@@ -16,14 +16,14 @@
 
 use core::arch::x86_64::*;
 
-use super::{sum_by, EXP_CUTOFF, MASKED};
-use crate::config::{WINDOW, WINDOW_TOKENS};
+use super::{sum_by, EXP_CUTOFF, MASKED, RELATIVE};
+use crate::config::{HEADS, STAGES, WINDOW, WINDOW_TOKENS};
 
 const N: usize = WINDOW_TOKENS;
 /// Registers per score row (64 lanes for 49 keys).
 const V: usize = 4;
-/// Relative-position offsets of a 7x7 window.
-pub(super) const RELATIVE: usize = (2 * WINDOW - 1) * (2 * WINDOW - 1);
+/// The most heads of any stage.
+const MAX_HEADS: usize = HEADS[STAGES - 1];
 /// Query rows per scores block (24 accumulators).
 const QK_ROWS: usize = 6;
 /// Rows per `P v` block.
@@ -48,6 +48,20 @@ static REL: [[i32; V * 16]; N] = {
     }
     t
 };
+
+/// Each head's relative-position biases, contiguous, from a block's table
+/// (`bias[i * heads + h]`, as the blob stores them; missing entries 0).
+pub(super) fn head_biases(bias: &[f32], heads: usize) -> [[f32; RELATIVE]; MAX_HEADS] {
+    core::array::from_fn(|h| {
+        core::array::from_fn(|i| {
+            if h < heads {
+                bias.get(i * heads + h).copied().unwrap_or(0.0)
+            } else {
+                0.0
+            }
+        })
+    })
+}
 
 /// The mask of the valid lanes of register `j` of a score row.
 #[inline(always)]
@@ -332,8 +346,10 @@ mod tests {
                             j += pv_block::<1, 1>(&p_ref, &v, &mut out_ref, t, j, hd);
                         }
                     }
-                    let head_bias: std::vec::Vec<f32> =
-                        (0..RELATIVE).map(|i| bias[i * heads + h]).collect();
+                    let head_bias = head_biases(&bias, heads)[h];
+                    for (i, b) in head_bias.iter().enumerate() {
+                        assert_eq!(b.to_bits(), bias[i * heads + h].to_bits());
+                    }
                     let mut q = q0.clone();
                     let mut p = std::vec![0.0f32; n * n];
                     // SAFETY: AVX-512 F was detected above.
