@@ -1399,6 +1399,17 @@ fn encoder_decoder<N: Numerics, O: Observer>(
     }
 }
 
+/// The AVX-512 heads, whose square root is `libm::sqrtf`'s, not micromath's.
+#[cfg(all(target_arch = "x86_64", not(feature = "micromath-invsqrt")))]
+mod x86_heads;
+
+/// Pixels per [`FoldedHeads::apply`]: a whole number of [`TILE_ROWS`] tiles
+/// and of AVX-512 blocks.
+const HEAD_PIXELS: usize = 16;
+const _: () = assert!(HEAD_PIXELS.is_multiple_of(TILE_ROWS));
+#[cfg(all(target_arch = "x86_64", not(feature = "micromath-invsqrt")))]
+const _: () = assert!(HEAD_PIXELS.is_multiple_of(x86_heads::BLOCK));
+
 /// The final LayerNorm (`up.norm`) with the four 1x1 heads folded into it:
 /// `head_j . (g * norm(x) + b) = (head_j * g) . norm(x) + head_j . b`, and
 /// `norm(x) = (x - mean) / std`, so each pixel needs only its sums and four
@@ -1431,6 +1442,45 @@ impl FoldedHeads {
             f.offsets[j] = dot(head, norm.bias);
         }
         f
+    }
+
+    /// The four head outputs of the first pixels (at most [`HEAD_PIXELS`])
+    /// of the `c`-wide rows of `x` into `out`, as [`Self::apply_rows`]
+    /// computes them (in AVX-512 with `avx512`, the same bits); returns how
+    /// many pixels it did.
+    #[inline(always)]
+    fn apply(&self, x: &[f32], eps: f32, avx512: bool, out: &mut [[f32; 4]; HEAD_PIXELS]) -> usize {
+        let c = self.c.max(1);
+        let pixels = (x.len() / c).min(HEAD_PIXELS);
+        let x = &x[..pixels * c];
+        #[cfg(not(all(target_arch = "x86_64", not(feature = "micromath-invsqrt"))))]
+        let _ = avx512;
+        #[cfg(all(target_arch = "x86_64", not(feature = "micromath-invsqrt")))]
+        if avx512 {
+            let mut block = [[0.0f32; x86_heads::BLOCK]; 4];
+            let mut done = 0;
+            for rows in x.chunks(x86_heads::BLOCK * c) {
+                let n = rows.len() / c;
+                // SAFETY: `avx512` is only set with the AVX-512 float build,
+                // whose kernels require AVX-512 F.
+                if !unsafe { x86_heads::apply_block(self, rows, n, eps, &mut block) } {
+                    break;
+                }
+                for (r, o) in out[done..done + n].iter_mut().enumerate() {
+                    *o = core::array::from_fn(|j| block[j][r]);
+                }
+                done += n;
+            }
+            if done == pixels {
+                return pixels;
+            }
+        }
+        for (rows, out) in x.chunks(TILE_ROWS * c).zip(out.chunks_exact_mut(TILE_ROWS)) {
+            let mut tile = [[0.0f32; 4]; TILE_ROWS];
+            self.apply_rows(rows, eps, &mut tile);
+            out.copy_from_slice(&tile);
+        }
+        pixels
     }
 
     /// The four head outputs of each pixel's pre-norm features, the
@@ -1527,6 +1577,7 @@ fn heads<N: Numerics, O: Observer>(
     let (out, tile_in): (&mut [f32], &mut [N::KernelIn]) = (typed(out), typed(tile_in));
     let map = ctx.scales.maps();
     let folded = FoldedHeads::new(&net.up.norm, net.heads, c);
+    let avx512 = avx512_floats(ctx.kernels);
     let layout = cfg.expand_layout;
     let tokens = GRID * GRID;
     let mut start = 0;
@@ -1567,11 +1618,12 @@ fn heads<N: Numerics, O: Observer>(
                 out,
                 false,
             );
-            for (t, tile) in out.chunks(TILE_ROWS * c).enumerate() {
-                let mut v = [[0.0f32; 4]; TILE_ROWS];
-                folded.apply_rows(tile, ctx.eps, &mut v);
-                for (r, v) in v.iter().take(tile.len() / c).enumerate() {
-                    let p = layout.output_index(start + t * TILE_ROWS + r, q, GRID, 4);
+            let mut r0 = 0;
+            while r0 < m {
+                let mut v = [[0.0f32; 4]; HEAD_PIXELS];
+                let n = folded.apply(&out[r0 * c..], ctx.eps, avx512, &mut v);
+                for (r, v) in v.iter().take(n).enumerate() {
+                    let p = layout.output_index(start + r0 + r, q, GRID, 4);
                     for (j, value) in v.iter().enumerate() {
                         ctx.obs
                             .observe(Point::Head(j as u8), p, core::slice::from_ref(value));
@@ -1581,6 +1633,7 @@ fn heads<N: Numerics, O: Observer>(
                         MapElem::encode(crate::postprocess::pixel_angle(v[1], v[2]), map.angle);
                     width[p] = MapElem::encode(v[3], map.width);
                 }
+                r0 += n.max(1);
             }
         }
         start += m;

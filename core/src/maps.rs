@@ -25,14 +25,28 @@ impl MapElem for f32 {
     }
 }
 
+/// `libm::roundf(v)` (halves away from zero) as an integer, for `|v| < 2^31`,
+/// and 0 for NaN, without a call: `v - trunc(v)` is exact (the fraction's
+/// bits are `v`'s own).
+#[inline(always)]
+fn round_half_away(v: f32) -> i32 {
+    // `as` truncates towards zero and maps NaN to 0 (the comparisons below
+    // are then false).
+    let t = v as i32;
+    let fraction = v - t as f32;
+    t + i32::from(fraction >= 0.5) - i32::from(fraction <= -0.5)
+}
+
 macro_rules! fixed_point_elem {
     ($t:ty) => {
         impl MapElem for $t {
             #[inline(always)]
             fn encode(value: f32, scale: f32) -> Self {
-                let q = libm::roundf(value / scale);
-                // `as` saturates and maps NaN to 0.
-                q.clamp(<$t>::MIN as f32, <$t>::MAX as f32) as $t
+                // Rounding and clamping to the (integer) bounds commute, and
+                // NaN stays NaN through the clamp, which `round_half_away`
+                // maps to 0.
+                let q = (value / scale).clamp(<$t>::MIN as f32, <$t>::MAX as f32);
+                round_half_away(q) as $t
             }
             #[inline(always)]
             fn decode(self, scale: f32) -> f32 {
@@ -81,6 +95,35 @@ pub struct GraspMaps<'a, Q: MapElem, A: MapElem, W: MapElem> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The encoders round as `libm::roundf` then clamp: ties, the values
+    /// next to them, the bounds and past them, NaN and infinities.
+    #[test]
+    fn encoding_matches_roundf_then_clamp() {
+        let reference16 = |v: f32| libm::roundf(v).clamp(-32768.0, 32767.0) as i16;
+        let reference8 = |v: f32| libm::roundf(v).clamp(-128.0, 127.0) as i8;
+        let mut values = std::vec![
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MAX,
+            f32::MIN
+        ];
+        for i in -70_000i32..=70_000 {
+            let half = i as f32 * 0.5;
+            values.extend([half, half.next_up(), half.next_down()]);
+        }
+        // A sweep of every magnitude.
+        let mut bits = 0u32;
+        while let Some(next) = bits.checked_add(40_961) {
+            values.push(f32::from_bits(bits));
+            bits = next;
+        }
+        for v in values {
+            assert_eq!(i16::encode(v, 1.0), reference16(v), "{v:e}");
+            assert_eq!(i8::encode(v, 1.0), reference8(v), "{v:e}");
+        }
+    }
 
     #[test]
     fn fixed_point_round_trips_and_saturates() {
