@@ -1446,10 +1446,18 @@ impl FoldedHeads {
 
     /// The four head outputs of the first pixels (at most [`HEAD_PIXELS`])
     /// of the `c`-wide rows of `x` into `out`, as [`Self::apply_rows`]
-    /// computes them (in AVX-512 with `avx512`, the same bits); returns how
-    /// many pixels it did.
+    /// computes them, and their angles (`postprocess::pixel_angle`) into
+    /// `angles` (in AVX-512 with `avx512`, the same bits); returns how many
+    /// pixels it did.
     #[inline(always)]
-    fn apply(&self, x: &[f32], eps: f32, avx512: bool, out: &mut [[f32; 4]; HEAD_PIXELS]) -> usize {
+    fn apply(
+        &self,
+        x: &[f32],
+        eps: f32,
+        avx512: bool,
+        out: &mut [[f32; 4]; HEAD_PIXELS],
+        angles: &mut [f32; HEAD_PIXELS],
+    ) -> usize {
         let c = self.c.max(1);
         let pixels = (x.len() / c).min(HEAD_PIXELS);
         let x = &x[..pixels * c];
@@ -1458,17 +1466,19 @@ impl FoldedHeads {
         #[cfg(all(target_arch = "x86_64", not(feature = "micromath-invsqrt")))]
         if avx512 {
             let mut block = [[0.0f32; x86_heads::BLOCK]; 4];
+            let mut angle = [0.0f32; x86_heads::BLOCK];
             let mut done = 0;
             for rows in x.chunks(x86_heads::BLOCK * c) {
                 let n = rows.len() / c;
                 // SAFETY: `avx512` is only set with the AVX-512 float build,
                 // whose kernels require AVX-512 F.
-                if !unsafe { x86_heads::apply_block(self, rows, n, eps, &mut block) } {
+                if !unsafe { x86_heads::apply_block(self, rows, n, eps, &mut block, &mut angle) } {
                     break;
                 }
                 for (r, o) in out[done..done + n].iter_mut().enumerate() {
                     *o = core::array::from_fn(|j| block[j][r]);
                 }
+                angles[done..done + n].copy_from_slice(&angle[..n]);
                 done += n;
             }
             if done == pixels {
@@ -1479,6 +1489,9 @@ impl FoldedHeads {
             let mut tile = [[0.0f32; 4]; TILE_ROWS];
             self.apply_rows(rows, eps, &mut tile);
             out.copy_from_slice(&tile);
+        }
+        for (a, v) in angles.iter_mut().zip(&out[..pixels]) {
+            *a = crate::postprocess::pixel_angle(v[1], v[2]);
         }
         pixels
     }
@@ -1621,16 +1634,16 @@ fn heads<N: Numerics, O: Observer>(
             let mut r0 = 0;
             while r0 < m {
                 let mut v = [[0.0f32; 4]; HEAD_PIXELS];
-                let n = folded.apply(&out[r0 * c..], ctx.eps, avx512, &mut v);
-                for (r, v) in v.iter().take(n).enumerate() {
+                let mut angles = [0.0f32; HEAD_PIXELS];
+                let n = folded.apply(&out[r0 * c..], ctx.eps, avx512, &mut v, &mut angles);
+                for (r, (v, a)) in v.iter().zip(angles).take(n).enumerate() {
                     let p = layout.output_index(start + r0 + r, q, GRID, 4);
                     for (j, value) in v.iter().enumerate() {
                         ctx.obs
                             .observe(Point::Head(j as u8), p, core::slice::from_ref(value));
                     }
                     quality[p] = MapElem::encode(v[0], map.quality);
-                    angle[p] =
-                        MapElem::encode(crate::postprocess::pixel_angle(v[1], v[2]), map.angle);
+                    angle[p] = MapElem::encode(a, map.angle);
                     width[p] = MapElem::encode(v[3], map.width);
                 }
                 r0 += n.max(1);

@@ -53,7 +53,7 @@ unsafe fn lane_sums(c: usize, term: impl Fn(usize) -> __m512) -> __m512 {
 
 /// The four head outputs (`out[j][pixel]`) of the `pixels` (at most
 /// [`BLOCK`]) `c`-wide rows of `x`, as `FoldedHeads::apply_rows` computes
-/// them. Returns false (and does nothing) when `c` is 0 or wider than
+/// them, and each pixel's angle, as `postprocess::pixel_angle`. Returns false (and does nothing) when `c` is 0 or wider than
 /// [`MAX_EMBED_DIM`], `pixels` exceeds [`BLOCK`] or `x` is too short.
 ///
 /// # Safety
@@ -65,6 +65,7 @@ pub(super) unsafe fn apply_block(
     pixels: usize,
     eps: f32,
     out: &mut [[f32; BLOCK]; 4],
+    angle: &mut [f32; BLOCK],
 ) -> bool {
     let c = heads.c;
     if c == 0 || c > MAX_EMBED_DIM || pixels > BLOCK || x.len() < pixels * c {
@@ -99,7 +100,8 @@ pub(super) unsafe fn apply_block(
             _mm512_set1_ps(1.0),
             _mm512_sqrt_ps(_mm512_add_ps(var, _mm512_set1_ps(eps))),
         );
-        for (j, out) in out.iter_mut().enumerate() {
+        let mut values = [_mm512_setzero_ps(); 4];
+        for (j, (out, value)) in out.iter_mut().zip(&mut values).enumerate() {
             let w = &heads.weights[j][..c];
             let dot = lane_sums(c, |i| _mm512_mul_ps(xt[i], _mm512_set1_ps(w[i])));
             let centred = _mm512_sub_ps(
@@ -111,9 +113,184 @@ pub(super) unsafe fn apply_block(
                 _mm512_set1_ps(heads.offsets[j]),
             );
             _mm512_storeu_ps(out.as_mut_ptr(), v);
+            *value = v;
         }
+        // `postprocess::pixel_angle(cos, sin)`.
+        let a = _mm512_div_ps(atan2f16(values[2], values[1]), _mm512_set1_ps(2.0));
+        _mm512_storeu_ps(angle.as_mut_ptr(), a);
     }
     true
+}
+
+/// `-v` on 16 lanes (the sign bit flipped, as the scalar negation).
+///
+/// # Safety
+/// AVX-512 F must be available.
+#[inline(always)]
+unsafe fn negate(v: __m512) -> __m512 {
+    // SAFETY: register operations only; AVX-512 F is enabled by the caller.
+    unsafe {
+        _mm512_castsi512_ps(_mm512_xor_si512(
+            _mm512_castps_si512(v),
+            _mm512_set1_epi32(i32::MIN),
+        ))
+    }
+}
+
+/// `libm::atan2f(y, x)` (libm 0.2's port of FreeBSD's `e_atan2f.c`) on 16
+/// lanes: each lane takes the branch the scalar code takes, with the same
+/// operations (every lane's candidates are computed, then selected).
+///
+/// # Safety
+/// AVX-512 F must be available.
+#[inline(always)]
+unsafe fn atan2f16(y: __m512, x: __m512) -> __m512 {
+    // SAFETY: register operations only; AVX-512 F is enabled by the caller.
+    unsafe {
+        use core::f32::consts::PI;
+        let pi_lo = f32::from_bits(0xb3bb_bd2e);
+        let c = |v: f32| _mm512_set1_ps(v);
+        let ci = |v: u32| _mm512_set1_epi32(v as i32);
+        let (xb, yb) = (_mm512_castps_si512(x), _mm512_castps_si512(y));
+        let ix = _mm512_and_si512(xb, ci(0x7fff_ffff));
+        let iy = _mm512_and_si512(yb, ci(0x7fff_ffff));
+        let y_neg = _mm512_cmplt_epi32_mask(yb, _mm512_setzero_si512());
+        let x_neg = _mm512_cmplt_epi32_mask(xb, _mm512_setzero_si512());
+        let signed = |v: __m512, neg: __mmask16| _mm512_mask_mov_ps(v, neg, negate(v));
+        // The general case, `z = atan(|y / x|)` then placed by the signs.
+        let tiny_ratio = _mm512_kand(
+            x_neg,
+            _mm512_cmplt_epu32_mask(_mm512_add_epi32(iy, ci(26 << 23)), ix),
+        );
+        let z = _mm512_mask_mov_ps(
+            atanf16(_mm512_abs_ps(_mm512_div_ps(y, x))),
+            tiny_ratio,
+            c(0.0),
+        );
+        let mut r = _mm512_mask_mov_ps(
+            _mm512_mask_mov_ps(z, y_neg, negate(z)),
+            x_neg,
+            _mm512_mask_mov_ps(
+                _mm512_sub_ps(c(PI), _mm512_sub_ps(z, c(pi_lo))),
+                y_neg,
+                _mm512_sub_ps(_mm512_sub_ps(z, c(pi_lo)), c(PI)),
+            ),
+        );
+        // The special cases, the last applied first so that the earlier win.
+        let inf = ci(0x7f80_0000);
+        let half_pi = _mm512_mask_mov_ps(c(PI / 2.0), y_neg, c(-PI / 2.0));
+        let steep = _mm512_kor(
+            _mm512_cmplt_epu32_mask(_mm512_add_epi32(ix, ci(26 << 23)), iy),
+            _mm512_cmpeq_epi32_mask(iy, inf),
+        );
+        r = _mm512_mask_mov_ps(r, steep, half_pi);
+        let x_inf = _mm512_cmpeq_epi32_mask(ix, inf);
+        let y_inf = _mm512_cmpeq_epi32_mask(iy, inf);
+        let both_inf = signed(
+            _mm512_mask_mov_ps(c(PI / 4.0), x_neg, c(3.0 * PI / 4.0)),
+            y_neg,
+        );
+        let x_only_inf = signed(_mm512_mask_mov_ps(c(0.0), x_neg, c(PI)), y_neg);
+        r = _mm512_mask_mov_ps(r, x_inf, _mm512_mask_mov_ps(x_only_inf, y_inf, both_inf));
+        let x_zero = _mm512_cmpeq_epi32_mask(ix, _mm512_setzero_si512());
+        r = _mm512_mask_mov_ps(r, x_zero, half_pi);
+        let y_zero = _mm512_cmpeq_epi32_mask(iy, _mm512_setzero_si512());
+        let on_axis = _mm512_mask_mov_ps(y, x_neg, _mm512_mask_mov_ps(c(PI), y_neg, c(-PI)));
+        r = _mm512_mask_mov_ps(r, y_zero, on_axis);
+        let x_one = _mm512_cmpeq_epi32_mask(xb, ci(0x3f80_0000));
+        r = _mm512_mask_mov_ps(r, x_one, atanf16(y));
+        let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(x, y);
+        _mm512_mask_mov_ps(r, nan, _mm512_add_ps(x, y))
+    }
+}
+
+/// `libm::atanf(x)` (libm 0.2's port of FreeBSD's `s_atanf.c`) on 16 lanes,
+/// each lane with the scalar code's branch and operations.
+///
+/// # Safety
+/// AVX-512 F must be available.
+#[inline(always)]
+unsafe fn atanf16(x: __m512) -> __m512 {
+    // SAFETY: register operations only; AVX-512 F is enabled by the caller.
+    unsafe {
+        let atan_hi = [0x3eed_6338, 0x3f49_0fda, 0x3f7b_985e, 0x3fc9_0fda].map(f32::from_bits);
+        let atan_lo = [0x31ac_3769, 0x3322_2168, 0x3314_0fb4, 0x33a2_2168].map(f32::from_bits);
+        #[allow(clippy::excessive_precision)]
+        let a_t: [f32; 5] = [
+            3.3333328366e-01,
+            -1.9999158382e-01,
+            1.4253635705e-01,
+            -1.0648017377e-01,
+            6.1687607318e-02,
+        ];
+        let c = |v: f32| _mm512_set1_ps(v);
+        let ci = |v: u32| _mm512_set1_epi32(v as i32);
+        let xb = _mm512_castps_si512(x);
+        let ix = _mm512_and_si512(xb, ci(0x7fff_ffff));
+        let sign = _mm512_cmplt_epi32_mask(xb, _mm512_setzero_si512());
+        let below = |bits: u32| _mm512_cmplt_epi32_mask(ix, ci(bits));
+        let ax = _mm512_abs_ps(x);
+        // The argument reduction: `id` -1 (x itself) or 0..=3.
+        let id_m1 = below(0x3ee0_0000);
+        let id0 = _mm512_kandn(id_m1, below(0x3f30_0000));
+        let id1 = _mm512_kandn(_mm512_kor(id_m1, id0), below(0x3f98_0000));
+        let id2 = _mm512_kandn(_mm512_kor(_mm512_kor(id_m1, id0), id1), below(0x401c_0000));
+        // id 3 unless another: -1 / |x|.
+        let mut xr = _mm512_div_ps(c(-1.0), ax);
+        xr = _mm512_mask_mov_ps(
+            xr,
+            id2,
+            _mm512_div_ps(
+                _mm512_sub_ps(ax, c(1.5)),
+                _mm512_add_ps(c(1.0), _mm512_mul_ps(c(1.5), ax)),
+            ),
+        );
+        xr = _mm512_mask_mov_ps(
+            xr,
+            id1,
+            _mm512_div_ps(_mm512_sub_ps(ax, c(1.0)), _mm512_add_ps(ax, c(1.0))),
+        );
+        xr = _mm512_mask_mov_ps(
+            xr,
+            id0,
+            _mm512_div_ps(
+                _mm512_sub_ps(_mm512_mul_ps(c(2.0), ax), c(1.0)),
+                _mm512_add_ps(c(2.0), ax),
+            ),
+        );
+        xr = _mm512_mask_mov_ps(xr, id_m1, x);
+        let pick = |t: &[f32; 4]| {
+            let mut v = c(t[3]);
+            v = _mm512_mask_mov_ps(v, id2, c(t[2]));
+            v = _mm512_mask_mov_ps(v, id1, c(t[1]));
+            _mm512_mask_mov_ps(v, id0, c(t[0]))
+        };
+        let z = _mm512_mul_ps(xr, xr);
+        let w = _mm512_mul_ps(z, z);
+        let s1 = _mm512_mul_ps(
+            z,
+            _mm512_add_ps(
+                c(a_t[0]),
+                _mm512_mul_ps(w, _mm512_add_ps(c(a_t[2]), _mm512_mul_ps(w, c(a_t[4])))),
+            ),
+        );
+        let s2 = _mm512_mul_ps(w, _mm512_add_ps(c(a_t[1]), _mm512_mul_ps(w, c(a_t[3]))));
+        let s = _mm512_add_ps(s1, s2);
+        let small = _mm512_sub_ps(xr, _mm512_mul_ps(xr, s));
+        let reduced = _mm512_sub_ps(
+            pick(&atan_hi),
+            _mm512_sub_ps(_mm512_sub_ps(_mm512_mul_ps(xr, s), pick(&atan_lo)), xr),
+        );
+        let mut r = _mm512_mask_mov_ps(reduced, sign, negate(reduced));
+        r = _mm512_mask_mov_ps(r, id_m1, small);
+        // |x| < 2^-12: x; |x| >= 2^26: +-(pi/2 + 2^-120), or x when NaN.
+        r = _mm512_mask_mov_ps(r, below(0x3980_0000), x);
+        let far = _mm512_add_ps(c(atan_hi[3]), c(f32::from_bits(0x0380_0000)));
+        let far = _mm512_mask_mov_ps(far, sign, negate(far));
+        let huge = _mm512_knot(below(0x4c80_0000));
+        let far = _mm512_mask_mov_ps(far, _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(x, x), x);
+        _mm512_mask_mov_ps(r, huge, far)
+    }
 }
 
 #[cfg(test)]
@@ -161,8 +338,9 @@ mod tests {
             for pixels in [0usize, 1, 5, 8, 15, 16] {
                 let x = &x[..pixels * c];
                 let mut simd = [[f32::NAN; BLOCK]; 4];
+                let mut angle = [f32::NAN; BLOCK];
                 // SAFETY: AVX-512 F was detected above.
-                assert!(unsafe { apply_block(&heads, x, pixels, 1e-5, &mut simd) });
+                assert!(unsafe { apply_block(&heads, x, pixels, 1e-5, &mut simd, &mut angle) });
                 for (t, tile) in x.chunks(TILE_ROWS * c).enumerate() {
                     let mut portable = [[0.0f32; 4]; TILE_ROWS];
                     heads.apply_rows(tile, 1e-5, &mut portable);
@@ -175,6 +353,9 @@ mod tests {
                                 "c {c} pixel {p} head {j}"
                             );
                         }
+                        let a = crate::postprocess::pixel_angle(v[1], v[2]);
+                        let p = t * TILE_ROWS + r;
+                        assert_eq!(angle[p].to_bits(), a.to_bits(), "c {c} pixel {p} angle");
                     }
                 }
             }
@@ -185,10 +366,110 @@ mod tests {
             offsets: [0.0; 4],
             c: 8,
         };
-        let mut out = [[0.0f32; BLOCK]; 4];
+        let (mut out, mut angle) = ([[0.0f32; BLOCK]; 4], [0.0f32; BLOCK]);
         // SAFETY: as above. Too few rows, too many pixels: nothing done.
-        assert!(!unsafe { apply_block(&heads, &[0.0; 15], 2, 1e-5, &mut out) });
+        assert!(!unsafe { apply_block(&heads, &[0.0; 15], 2, 1e-5, &mut out, &mut angle) });
         // SAFETY: as above.
-        assert!(!unsafe { apply_block(&heads, &[0.0; 8 * 17], 17, 1e-5, &mut out) });
+        assert!(!unsafe { apply_block(&heads, &[0.0; 8 * 17], 17, 1e-5, &mut out, &mut angle) });
+    }
+
+    /// `atan2f16` and `atanf16` give libm's bits: every branch (each reduction
+    /// range, tiny and huge ratios, zeros and infinities of either sign, x = 1,
+    /// NaN) and a sweep of all magnitudes.
+    #[test]
+    fn avx512_atan2_matches_libm() {
+        if !std::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let mut special = std::vec![
+            0.0f32,
+            1.0,
+            0.3,
+            0.44,
+            0.6,
+            0.69,
+            1.1,
+            1.2,
+            2.0,
+            2.5,
+            1e-5,
+            1e-9,
+            1e-30,
+            1e-40,
+            1e8,
+            1e30,
+            f32::MAX,
+            f32::MIN_POSITIVE,
+            f32::INFINITY,
+            f32::NAN,
+        ];
+        for b in [
+            0x3ee0_0000u32,
+            0x3f30_0000,
+            0x3f98_0000,
+            0x401c_0000,
+            0x3980_0000,
+            0x4c80_0000,
+        ] {
+            special.extend([
+                f32::from_bits(b - 1),
+                f32::from_bits(b),
+                f32::from_bits(b + 1),
+            ]);
+        }
+        let signed: std::vec::Vec<f32> = special.iter().flat_map(|&v| [v, -v]).collect();
+        let mut pairs: std::vec::Vec<(f32, f32)> = std::vec::Vec::new();
+        for &y in &signed {
+            for &x in &signed {
+                pairs.push((y, x));
+            }
+        }
+        let mut s = 0x1234_5678u32;
+        let mut next = move || {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            s
+        };
+        for _ in 0..200_000 {
+            let y = f32::from_bits(next());
+            let r = next();
+            // Close magnitudes too, where the ratio is moderate.
+            let x = if r % 2 == 0 {
+                f32::from_bits(next())
+            } else {
+                y * (r % 1000) as f32 * 1e-3
+            };
+            pairs.push((y, x));
+        }
+        for chunk in pairs.chunks(BLOCK) {
+            let (mut y, mut x) = ([0.0f32; BLOCK], [0.0f32; BLOCK]);
+            for (l, &(a, b)) in chunk.iter().enumerate() {
+                (y[l], x[l]) = (a, b);
+            }
+            let (mut r, mut t) = ([0.0f32; BLOCK], [0.0f32; BLOCK]);
+            // SAFETY: AVX-512 F was detected above; the loads and stores are
+            // of 16-element arrays.
+            unsafe {
+                let (vy, vx) = (_mm512_loadu_ps(y.as_ptr()), _mm512_loadu_ps(x.as_ptr()));
+                _mm512_storeu_ps(r.as_mut_ptr(), atan2f16(vy, vx));
+                _mm512_storeu_ps(t.as_mut_ptr(), atanf16(vy));
+            }
+            // NaN payloads are not specified (the compiler may swap the
+            // operands of `x + y`), so any NaN matches any NaN.
+            let same = |a: f32, b: f32| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+            for l in 0..chunk.len() {
+                let want = libm::atan2f(y[l], x[l]);
+                assert!(
+                    same(r[l], want),
+                    "atan2({:e}, {:e}): {:e} {want:e}",
+                    y[l],
+                    x[l],
+                    r[l]
+                );
+                let want = libm::atanf(y[l]);
+                assert!(same(t[l], want), "atan({:e}): {:e} {want:e}", y[l], t[l]);
+            }
+        }
     }
 }
