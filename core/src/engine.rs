@@ -374,12 +374,22 @@ impl<'m, 'a> Engine<'m, 'a> {
         let mut out = heapless::Vec::new();
         match self.model.weights {
             #[cfg(feature = "float")]
-            Weights::F32(_) | Weights::F16(_) => {
-                detect_in::<F32, N>(self.arena, &self.plan, maps, params, &mut out)?
-            }
-            Weights::Int8(_) => {
-                detect_in::<Int8, N>(self.arena, &self.plan, maps, params, &mut out)?
-            }
+            Weights::F32(_) | Weights::F16(_) => detect_in::<F32, N>(
+                &self.kernels,
+                self.arena,
+                &self.plan,
+                maps,
+                params,
+                &mut out,
+            )?,
+            Weights::Int8(_) => detect_in::<Int8, N>(
+                &self.kernels,
+                self.arena,
+                &self.plan,
+                maps,
+                params,
+                &mut out,
+            )?,
         }
         Ok(out)
     }
@@ -418,6 +428,7 @@ fn store_planes<N: Numerics>(
 }
 
 fn detect_in<N: Numerics, const K: usize>(
+    kernels: &Kernels,
     arena: &mut [u8],
     plan: &MemoryPlan,
     scales: MapScales,
@@ -431,7 +442,7 @@ fn detect_in<N: Numerics, const K: usize>(
         width: typed(w),
         scales,
     };
-    postprocess::detect_grasps(&mut maps, params, out)
+    postprocess::detect_grasps_with(kernels, &mut maps, params, out)
 }
 
 fn read_plane<N: Numerics>(

@@ -16,6 +16,7 @@
 
 use crate::config::{IMAGE_SIZE, MAP_PIXELS};
 use crate::grasp::Grasp;
+use crate::kernels::{FloatBuild, Kernels};
 use crate::maps::{GraspMaps, MapElem};
 
 const SIDE: usize = IMAGE_SIZE;
@@ -206,27 +207,70 @@ fn plane<T>(p: &[T], which: Plane) -> Result<&[T; MAP_PIXELS], PostError> {
     })
 }
 
+/// Pixels at a time in the blur passes and the peak scans of the baseline
+/// build: one (the line buffers stay small for the embedded targets).
+const BASELINE_LANES: usize = 1;
+/// Pixels at a time in the x86 vector builds (a 16-lane AVX-512 register).
+#[cfg(target_arch = "x86_64")]
+const VECTOR_LANES: usize = 16;
+
 /// Blurs a 224x224 plane in place, axis 0 (down the columns) first, then axis 1, as
 /// scipy does; the intermediate is stored in the plane's own element type.
-fn blur_in_place<Q: MapElem>(p: &mut [Q; MAP_PIXELS], scale: f32, k: &Kernel) {
+///
+/// Both passes work on `L` pixels at a time, each pixel with [`Kernel::apply`]'s
+/// operations in its order: axis 0 on strips of `L` columns (a `SIDE x L` buffer of
+/// the strip's original values), axis 1 on `L` neighbours of a row (a copy of the row
+/// with its end values repeated `MAX_RADIUS` times each side, mode `'nearest'`).
+#[inline(always)]
+fn blur_in_place<Q: MapElem, const L: usize>(p: &mut [Q; MAP_PIXELS], scale: f32, k: &Kernel) {
+    const { assert!(L > 0 && SIDE.is_multiple_of(L)) };
     if k.radius == 0 {
         return;
     }
-    let mut line = [0f32; SIDE];
-    for c in 0..SIDE {
-        for (r, l) in line.iter_mut().enumerate() {
-            *l = p[r * SIDE + c].decode(scale);
+    let (w, radius) = (&k.w, k.radius.min(MAX_RADIUS));
+    let mut strip = [[0f32; L]; SIDE];
+    for c0 in (0..SIDE).step_by(L) {
+        for (r, s) in strip.iter_mut().enumerate() {
+            for (v, e) in s.iter_mut().zip(&p[r * SIDE + c0..][..L]) {
+                *v = e.decode(scale);
+            }
         }
         for r in 0..SIDE {
-            p[r * SIDE + c] = Q::encode(k.apply(r, |i| line[i]), scale);
+            let mut acc = [0f32; L];
+            for (a, v) in acc.iter_mut().zip(&strip[r]) {
+                *a = w[0] * v;
+            }
+            for (kk, wk) in w.iter().enumerate().take(radius + 1).skip(1) {
+                let (hi, lo) = (&strip[(r + kk).min(SIDE - 1)], &strip[r.saturating_sub(kk)]);
+                for l in 0..L {
+                    acc[l] += (hi[l] + lo[l]) * wk;
+                }
+            }
+            for (e, a) in p[r * SIDE + c0..][..L].iter_mut().zip(acc) {
+                *e = Q::encode(a, scale);
+            }
         }
     }
+    let mut line = [0f32; SIDE + 2 * MAX_RADIUS];
     for row in p.chunks_exact_mut(SIDE) {
-        for (l, v) in line.iter_mut().zip(row.iter()) {
-            *l = v.decode(scale);
+        for (i, l) in line.iter_mut().enumerate() {
+            *l = row[i.saturating_sub(MAX_RADIUS).min(SIDE - 1)].decode(scale);
         }
-        for (c, v) in row.iter_mut().enumerate() {
-            *v = Q::encode(k.apply(c, |i| line[i]), scale);
+        for c0 in (0..SIDE).step_by(L) {
+            let at = |offset: usize| &line[offset + c0..][..L];
+            let mut acc = [0f32; L];
+            for (a, v) in acc.iter_mut().zip(at(MAX_RADIUS)) {
+                *a = w[0] * v;
+            }
+            for (kk, wk) in w.iter().enumerate().take(radius + 1).skip(1) {
+                let (hi, lo) = (at(MAX_RADIUS + kk), at(MAX_RADIUS - kk));
+                for l in 0..L {
+                    acc[l] += (hi[l] + lo[l]) * wk;
+                }
+            }
+            for (e, a) in row[c0..][..L].iter_mut().zip(acc) {
+                *e = Q::encode(a, scale);
+            }
         }
     }
 }
@@ -273,6 +317,69 @@ pub fn detect_grasps<Q: MapElem, A: MapElem, W: MapElem, const N: usize>(
     params: &PostParams,
     out: &mut heapless::Vec<Grasp, N>,
 ) -> Result<(), PostError> {
+    detect_body::<Q, A, W, N, BASELINE_LANES>(maps, params, out)
+}
+
+/// [`detect_grasps`] in the build of the float steps that `kernels` run with
+/// (the x86 vector builds handle 16 pixels at a time; the same results).
+pub(crate) fn detect_grasps_with<Q: MapElem, A: MapElem, W: MapElem, const N: usize>(
+    kernels: &Kernels,
+    maps: &mut GraspMaps<'_, Q, A, W>,
+    params: &PostParams,
+    out: &mut heapless::Vec<Grasp, N>,
+) -> Result<(), PostError> {
+    match kernels.float_build() {
+        FloatBuild::Baseline => detect_grasps(maps, params, out),
+        // SAFETY: `FloatBuild::X86Avx2` only comes with kernel sets whose
+        // unsafe constructors require AVX2.
+        #[cfg(target_arch = "x86_64")]
+        FloatBuild::X86Avx2 => unsafe { detect_avx2(maps, params, out) },
+        // SAFETY: `FloatBuild::X86Avx512` only comes with the AVX-512 VNNI
+        // kernel set, whose unsafe constructor requires AVX-512 F and BW.
+        #[cfg(target_arch = "x86_64")]
+        FloatBuild::X86Avx512 => unsafe { detect_avx512(maps, params, out) },
+    }
+}
+
+/// [`detect_body`] on 16 pixels at a time, compiled with AVX2 enabled (not
+/// FMA: the compiler never fuses or reorders float operations).
+///
+/// # Safety
+/// The CPU must support AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn detect_avx2<Q: MapElem, A: MapElem, W: MapElem, const N: usize>(
+    maps: &mut GraspMaps<'_, Q, A, W>,
+    params: &PostParams,
+    out: &mut heapless::Vec<Grasp, N>,
+) -> Result<(), PostError> {
+    detect_body::<Q, A, W, N, VECTOR_LANES>(maps, params, out)
+}
+
+/// [`detect_body`] on 16 pixels at a time, compiled with AVX-512 F and BW
+/// enabled.
+///
+/// # Safety
+/// The CPU must support AVX2, AVX-512 F and AVX-512 BW.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx512f,avx512bw")]
+unsafe fn detect_avx512<Q: MapElem, A: MapElem, W: MapElem, const N: usize>(
+    maps: &mut GraspMaps<'_, Q, A, W>,
+    params: &PostParams,
+    out: &mut heapless::Vec<Grasp, N>,
+) -> Result<(), PostError> {
+    detect_body::<Q, A, W, N, VECTOR_LANES>(maps, params, out)
+}
+
+/// [`detect_grasps`], blurring and scanning `L` pixels at a time (see
+/// [`blur_in_place`]; the scans test `L` pixels of a row with the cheap tests
+/// before testing them one by one).
+#[inline(always)]
+fn detect_body<Q: MapElem, A: MapElem, W: MapElem, const N: usize, const L: usize>(
+    maps: &mut GraspMaps<'_, Q, A, W>,
+    params: &PostParams,
+    out: &mut heapless::Vec<Grasp, N>,
+) -> Result<(), PostError> {
     out.clear();
     let angle = plane(maps.angle, Plane::Angle)?;
     let width = plane(maps.width, Plane::Width)?;
@@ -299,7 +406,7 @@ pub fn detect_grasps<Q: MapElem, A: MapElem, W: MapElem, const N: usize>(
     let kw = Kernel::new(params.width_sigma, params.truncate, Param::WidthSigma)?;
     let scales = maps.scales;
 
-    blur_in_place(quality, scales.quality, &kq);
+    blur_in_place::<Q, L>(quality, scales.quality, &kq);
     let quality: &[Q; MAP_PIXELS] = quality;
     let q = |r: usize, c: usize| quality[r * SIDE + c].decode(scales.quality);
 
@@ -316,17 +423,14 @@ pub fn detect_grasps<Q: MapElem, A: MapElem, W: MapElem, const N: usize>(
         return Ok(());
     }
 
+    // A window maximum is a 3x3 maximum: the cheap test first (md >= 1 keeps
+    // these inside the plane), then the whole window.
+    let is_3x3_max = |r: usize, c: usize, v: f32| -> bool {
+        md == 0 || (r - 1..=r + 1).all(|rr| (c - 1..=c + 1).all(|cc| !above(q(rr, cc), v)))
+    };
     let is_window_max = |r: usize, c: usize, v: f32| -> bool {
         if md == 0 {
             return true;
-        }
-        // 3x3 first (md >= 1 keeps these inside the plane), then the whole window.
-        for rr in r - 1..=r + 1 {
-            for cc in c - 1..=c + 1 {
-                if q(rr, cc) > v {
-                    return false;
-                }
-            }
         }
         let (r0, r1) = (r.saturating_sub(md), (r + md).min(SIDE - 1));
         let (c0, c1) = (c.saturating_sub(md), (c + md).min(SIDE - 1));
@@ -339,27 +443,48 @@ pub fn detect_grasps<Q: MapElem, A: MapElem, W: MapElem, const N: usize>(
     while !out.is_full() {
         let mut best: Option<(f32, usize, usize)> = None;
         for r in lo..hi {
-            for c in lo..hi {
-                let v = q(r, c);
-                if !above(v, params.threshold) {
+            let row = &quality[r * SIDE..][..SIDE];
+            for c0 in (lo..hi).step_by(L) {
+                // The tests below that need no neighbours, on `L` pixels at once
+                // (lanes past `hi` read the row's last pixel and are masked).
+                let best_v = best.map_or(f32::NEG_INFINITY, |(bv, _, _)| bv);
+                let mut any = false;
+                for l in 0..L {
+                    let c = c0 + l;
+                    let v = row[c.min(SIDE - 1)].decode(scales.quality);
+                    let idx = r * SIDE + c;
+                    let after_last = last.is_none_or(|(lv, li)| v < lv || (v == lv && idx > li));
+                    // Beating `best_v` implies being above the threshold but for
+                    // the first candidate, whose `best_v` is -inf.
+                    any |= c < hi && above(v, params.threshold) && after_last && above(v, best_v);
+                }
+                if !any {
                     continue;
                 }
-                let idx = r * SIDE + c;
-                if let Some((lv, li)) = last {
-                    // Only candidates after the last accepted one in the greedy's order.
-                    if !(v < lv || (v == lv && idx > li)) {
+                for c in c0..(c0 + L).min(hi) {
+                    let v = q(r, c);
+                    if !above(v, params.threshold) {
                         continue;
                     }
-                }
-                // Raster order: an equal value found later never beats the best.
-                if best.is_some_and(|(bv, _, _)| !above(v, bv)) {
-                    continue;
-                }
-                let spaced = accepted
-                    .iter()
-                    .all(|&(ar, ac)| r.abs_diff(ar).max(c.abs_diff(ac)) >= md);
-                if spaced && is_window_max(r, c, v) {
-                    best = Some((v, r, c));
+                    let idx = r * SIDE + c;
+                    if let Some((lv, li)) = last {
+                        // Only candidates after the last accepted one in the greedy's order.
+                        if !(v < lv || (v == lv && idx > li)) {
+                            continue;
+                        }
+                    }
+                    // Raster order: an equal value found later never beats the best.
+                    if best.is_some_and(|(bv, _, _)| !above(v, bv)) {
+                        continue;
+                    }
+                    let spaced = || {
+                        accepted
+                            .iter()
+                            .all(|&(ar, ac)| r.abs_diff(ar).max(c.abs_diff(ac)) >= md)
+                    };
+                    if is_3x3_max(r, c, v) && spaced() && is_window_max(r, c, v) {
+                        best = Some((v, r, c));
+                    }
                 }
             }
         }
@@ -531,7 +656,7 @@ mod tests {
         let plane: Vec<f32> = (0..MAP_PIXELS).map(|_| lcg(&mut seed)).collect();
         let k = Kernel::new(2.0, 4.0, Param::QualitySigma).unwrap();
         let mut blurred: [f32; MAP_PIXELS] = plane.clone().try_into().unwrap();
-        blur_in_place(&mut blurred, 1.0, &k);
+        blur_in_place::<f32, BASELINE_LANES>(&mut blurred, 1.0, &k);
         let src: &[f32; MAP_PIXELS] = plane.as_slice().try_into().unwrap();
         let rad = k.radius as i64;
         let mut worst = 0f64;
@@ -714,6 +839,104 @@ mod tests {
             let want = reference_peaks(&blurred, 20, 0.2, 12);
             let got: Vec<_> = g.iter().map(|g| (g.row as usize, g.col as usize)).collect();
             assert_eq!(got, want);
+        }
+    }
+
+    type Detect<Q, const N: usize> = fn(
+        &mut GraspMaps<'_, Q, i16, f32>,
+        &PostParams,
+        &mut heapless::Vec<Grasp, N>,
+    ) -> Result<(), PostError>;
+
+    /// Runs `detect` on copies of the planes; returns the blurred quality plane
+    /// and the grasps.
+    fn detect_copy<Q: MapElem, const N: usize>(
+        q: &[Q],
+        a: &[i16],
+        w: &[f32],
+        scales: MapScales,
+        p: &PostParams,
+        detect: Detect<Q, N>,
+    ) -> (Vec<Q>, Vec<[u32; 6]>) {
+        let mut q = q.to_vec();
+        let mut maps = GraspMaps {
+            quality: &mut q,
+            angle: a,
+            width: w,
+            scales,
+        };
+        let mut out = heapless::Vec::new();
+        detect(&mut maps, p, &mut out).unwrap();
+        let grasps = out
+            .iter()
+            .map(|g| [g.row, g.col, g.angle, g.length, g.jaw, g.quality].map(f32::to_bits))
+            .collect();
+        (q, grasps)
+    }
+
+    /// The vector builds' passes (16 pixels at a time) give the baseline's bits:
+    /// f32 and i16 quality planes, many peaks and plateaus, radii 0 to
+    /// `MAX_RADIUS`, `min_distance` 0 to 20.
+    #[test]
+    fn wide_passes_match_the_baseline() {
+        const N: usize = 64;
+        let mut seed = 11;
+        let mut qf = vec![0f32; MAP_PIXELS];
+        for _ in 0..40 {
+            let (r, c, amp) = (
+                lcg(&mut seed) * 224.0,
+                lcg(&mut seed) * 224.0,
+                lcg(&mut seed),
+            );
+            bump(&mut qf, r, c, amp, 2.0 + 6.0 * lcg(&mut seed));
+        }
+        for v in qf.iter_mut() {
+            *v += 0.05 * lcg(&mut seed);
+        }
+        let scales = MapScales {
+            quality: 1.0 / 4096.0,
+            angle: 1.0 / 8192.0,
+            width: 1.0,
+        };
+        let q16: Vec<i16> = qf.iter().map(|&v| i16::encode(v, scales.quality)).collect();
+        let a: Vec<i16> = (0..MAP_PIXELS)
+            .map(|i| (i * 37 % 9000) as i16 - 4500)
+            .collect();
+        let w: Vec<f32> = (0..MAP_PIXELS).map(|_| lcg(&mut seed)).collect();
+        let mut params = vec![PostParams::default(), no_blur()];
+        for (sigma, md) in [(8.0, 3), (0.7, 0), (1.3, 1), (3.0, 7)] {
+            params.push(PostParams {
+                quality_sigma: sigma,
+                min_distance: md,
+                threshold: 0.1,
+                ..PostParams::default()
+            });
+        }
+        for p in &params {
+            let base = detect_body::<f32, i16, f32, N, BASELINE_LANES>;
+            let wide = detect_body::<f32, i16, f32, N, 16>;
+            let want = detect_copy(&qf, &a, &w, scales, p, base);
+            assert!(!want.1.is_empty());
+            assert_eq!(want, detect_copy(&qf, &a, &w, scales, p, wide), "{p:?}");
+            let base = detect_body::<i16, i16, f32, N, BASELINE_LANES>;
+            let wide = detect_body::<i16, i16, f32, N, 16>;
+            let want = detect_copy(&q16, &a, &w, scales, p, base);
+            assert_eq!(want, detect_copy(&q16, &a, &w, scales, p, wide), "{p:?}");
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512bw")
+            {
+                // SAFETY: AVX2 and AVX-512 F and BW were detected.
+                let avx512: Detect<i16, N> =
+                    |m, p, o| unsafe { detect_avx512::<i16, i16, f32, N>(m, p, o) };
+                assert_eq!(want, detect_copy(&q16, &a, &w, scales, p, avx512), "{p:?}");
+            }
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: AVX2 was detected.
+                let avx2: Detect<i16, N> =
+                    |m, p, o| unsafe { detect_avx2::<i16, i16, f32, N>(m, p, o) };
+                assert_eq!(want, detect_copy(&q16, &a, &w, scales, p, avx2), "{p:?}");
+            }
         }
     }
 
