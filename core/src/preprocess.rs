@@ -27,6 +27,41 @@ const FILL_OMEGA: f32 = 1.8;
 /// above 1 m).
 const FILL_TOLERANCE: f32 = 1e-6;
 
+/// Which pixels of the crop are holes: one bit per pixel (bit `c % 32` of word
+/// `c / 32` of row `r`), so that the fill visits the holes only.
+struct HoleMask([[u32; SIDE / 32]; SIDE]);
+
+impl HoleMask {
+    fn set(&mut self, r: usize, c: usize) {
+        if let Some(w) = self.0.get_mut(r).and_then(|row| row.get_mut(c / 32)) {
+            *w |= 1 << (c % 32);
+        }
+    }
+
+    /// Calls `f` with each hole's flat index, in raster order or (`reverse`) its
+    /// reverse.
+    fn for_each(&self, reverse: bool, mut f: impl FnMut(usize)) {
+        let words = self.0.as_flattened().iter().enumerate();
+        let mut visit = |(w, &bits): (usize, &u32)| {
+            let mut bits = bits;
+            while bits != 0 {
+                let b = if reverse {
+                    31 - bits.leading_zeros()
+                } else {
+                    bits.trailing_zeros()
+                };
+                bits &= !(1 << b);
+                f(w * 32 + b as usize);
+            }
+        };
+        if reverse {
+            words.rev().for_each(&mut visit);
+        } else {
+            words.for_each(&mut visit);
+        }
+    }
+}
+
 /// A depth frame, row-major, `data.len() == width * height`.
 #[derive(Clone, Copy, Debug)]
 pub enum DepthFrame<'a> {
@@ -307,12 +342,13 @@ impl Crop {
 ///    neighbours, until no hole is left (two sweeps in practice; at most one per ring
 ///    of distance).
 /// 2. *Relaxation*: up to [`FILL_RELAX_SWEEPS`] successive over-relaxation sweeps
-///    (Gauss–Seidel, ω = 1.8) over the holes' bounding box move every hole towards the
+///    (Gauss–Seidel, ω = 1.8, in raster order) move every hole towards the
 ///    mean of its 4-neighbours inside the crop, converging to the harmonic (membrane)
 ///    interpolation of the surrounding valid depth; holes a few tens of pixels across
 ///    converge within the sweeps, larger ones keep some of the seeding's shape. The
 ///    sweeps stop early once no hole moves by more than 1 µm. Valid pixels never
-///    change. Cost: at most 64 passes over the holes' bounding box.
+///    change. Cost: at most 64 passes over the holes (a bit mask of them on the stack,
+///    6 KiB, finds them).
 ///
 /// The result is deterministic. It is smooth and bounded by the surrounding depth,
 /// but it is not OpenCV's inpainting pixel for pixel (which also propagates
@@ -334,8 +370,7 @@ pub fn prepare_depth(
 
     // Copy the crop in metres; holes become NaN, the hole marker while filling.
     let mut holes = 0usize;
-    // Bounding box of the holes, for the relaxation sweeps.
-    let (mut r0, mut r1, mut c0, mut c1) = (SIDE, 0usize, SIDE, 0usize);
+    let mut mask = HoleMask([[0; SIDE / 32]; SIDE]);
     for (r, row) in out.chunks_exact_mut(SIDE).enumerate() {
         let base = (crop.top + r) * width + crop.left;
         for (c, o) in row.iter_mut().enumerate() {
@@ -343,10 +378,7 @@ pub fn prepare_depth(
                 Some(d) => d,
                 None => {
                     holes += 1;
-                    r0 = r0.min(r);
-                    r1 = r1.max(r);
-                    c0 = c0.min(c);
-                    c1 = c1.max(c);
+                    mask.set(r, c);
                     f32::NAN
                 }
             };
@@ -356,7 +388,7 @@ pub fn prepare_depth(
         return Err(PreprocessError::NoValidDepth);
     }
     if holes > 0 {
-        fill_holes(frame, crop, width, out, (r0, r1, c0, c1));
+        fill_holes(out, &mask);
     }
 
     // Mean in f64: exact enough to match numpy's float32 pairwise mean and immune to
@@ -373,36 +405,22 @@ pub fn prepare_depth(
     })
 }
 
-/// Fills the NaN pixels of the 224x224 crop in `out` (see [`prepare_depth`]).
-/// `frame` tells holes from valid pixels once the holes carry values.
-fn fill_holes(
-    frame: &DepthFrame<'_>,
-    crop: Crop,
-    width: usize,
-    out: &mut [f32],
-    (r0, r1, c0, c1): (usize, usize, usize, usize),
-) {
+/// Fills the NaN pixels of the 224x224 crop in `out` (see [`prepare_depth`]),
+/// the holes of `mask`, which tells them from valid pixels once they carry values.
+/// Both phases visit the holes only, in the order of a sweep over every pixel (valid
+/// pixels are never NaN and never change).
+fn fill_holes(out: &mut [f32], mask: &HoleMask) {
     let at = |out: &[f32], r: usize, c: usize| out.get(r * SIDE + c).copied();
-    let is_hole = |r: usize, c: usize| {
-        frame
-            .metres((crop.top + r) * width + crop.left + c)
-            .is_none()
-    };
 
     // 1. Seeding: mean of the known 8-neighbours, alternating sweep directions.
     // Every sweep fills at least the holes next to a known pixel, so the distance to
     // the nearest valid pixel (< 2 * SIDE) bounds the number of sweeps.
     for sweep in 0..2 * SIDE {
         let mut left = false;
-        for k in 0..MAP_PIXELS {
-            let i = if sweep % 2 == 0 {
-                k
-            } else {
-                MAP_PIXELS - 1 - k
-            };
+        mask.for_each(sweep % 2 == 1, |i| {
             let (r, c) = (i / SIDE, i % SIDE);
             if !at(out, r, c).is_some_and(f32::is_nan) {
-                continue;
+                return;
             }
             let (mut n, mut vals) = (0u32, [0f32; 8]);
             for dr in -1i32..=1 {
@@ -432,49 +450,45 @@ fn fill_holes(
             } else {
                 left = true;
             }
-        }
+        });
         if !left {
             break;
         }
     }
 
-    // 2. Relaxation towards the harmonic fill, holes only, over their bounding box,
+    // 2. Relaxation towards the harmonic fill, holes only, in raster order,
     // until no hole moves by more than FILL_TOLERANCE (relative above 1 m).
     for _ in 0..FILL_RELAX_SWEEPS {
         let mut moved = false;
-        for r in r0..=r1 {
-            for c in c0..=c1 {
-                if !is_hole(r, c) {
-                    continue;
-                }
-                let mut n = 0u32;
-                let mut vals = [0f32; 4];
-                let neighbours = [
-                    (r.wrapping_sub(1), c),
-                    (r + 1, c),
-                    (r, c.wrapping_sub(1)),
-                    (r, c + 1),
-                ];
-                for (rr, cc) in neighbours {
-                    if rr < SIDE && cc < SIDE {
-                        if let (Some(v), Some(slot)) = (at(out, rr, cc), vals.get_mut(n as usize)) {
-                            *slot = v;
-                            n += 1;
-                        }
+        mask.for_each(false, |i| {
+            let (r, c) = (i / SIDE, i % SIDE);
+            let mut n = 0u32;
+            let mut vals = [0f32; 4];
+            let neighbours = [
+                (r.wrapping_sub(1), c),
+                (r + 1, c),
+                (r, c.wrapping_sub(1)),
+                (r, c + 1),
+            ];
+            for (rr, cc) in neighbours {
+                if rr < SIDE && cc < SIDE {
+                    if let (Some(v), Some(slot)) = (at(out, rr, cc), vals.get_mut(n as usize)) {
+                        *slot = v;
+                        n += 1;
                     }
                 }
-                if let (true, Some(o)) = (n > 0, out.get_mut(r * SIDE + c)) {
-                    let w = 1.0 / n as f32;
-                    let mean: f32 = vals.iter().take(n as usize).map(|&v| v * w).sum();
-                    // Over-relaxed step; near f32::MAX it could overflow, then take the
-                    // plain (bounded) Gauss–Seidel step instead.
-                    let v = *o + FILL_OMEGA * (mean - *o);
-                    let v = if v.is_finite() { v } else { mean };
-                    moved |= (v - *o).abs() > FILL_TOLERANCE * v.abs().max(1.0);
-                    *o = v;
-                }
             }
-        }
+            if let (true, Some(o)) = (n > 0, out.get_mut(r * SIDE + c)) {
+                let w = 1.0 / n as f32;
+                let mean: f32 = vals.iter().take(n as usize).map(|&v| v * w).sum();
+                // Over-relaxed step; near f32::MAX it could overflow, then take the
+                // plain (bounded) Gauss–Seidel step instead.
+                let v = *o + FILL_OMEGA * (mean - *o);
+                let v = if v.is_finite() { v } else { mean };
+                moved |= (v - *o).abs() > FILL_TOLERANCE * v.abs().max(1.0);
+                *o = v;
+            }
+        });
         if !moved {
             break;
         }
@@ -655,6 +669,145 @@ mod tests {
         )
         .unwrap();
         assert_eq!(a, b);
+    }
+
+    /// The fill as it was written before the hole mask: every pixel of each
+    /// seeding sweep, every pixel of the holes' bounding box in each relaxation
+    /// sweep, holes told by the frame.
+    fn fill_by_full_scans(frame: &DepthFrame<'_>, crop: Crop, out: &mut [f32]) {
+        let width = frame.width();
+        let is_hole = |r: usize, c: usize| {
+            frame
+                .metres((crop.top + r) * width + crop.left + c)
+                .is_none()
+        };
+        let (mut r0, mut r1, mut c0, mut c1) = (SIDE, 0usize, SIDE, 0usize);
+        for (r, row) in out.chunks_exact_mut(SIDE).enumerate() {
+            for (c, o) in row.iter_mut().enumerate() {
+                *o = frame
+                    .metres((crop.top + r) * width + crop.left + c)
+                    .unwrap_or(f32::NAN);
+                if is_hole(r, c) {
+                    (r0, r1, c0, c1) = (r0.min(r), r1.max(r), c0.min(c), c1.max(c));
+                }
+            }
+        }
+        for sweep in 0..2 * SIDE {
+            let mut left = false;
+            for k in 0..MAP_PIXELS {
+                let i = if sweep % 2 == 0 {
+                    k
+                } else {
+                    MAP_PIXELS - 1 - k
+                };
+                let (r, c) = (i / SIDE, i % SIDE);
+                if !out[i].is_nan() {
+                    continue;
+                }
+                let mut vals = vec::Vec::new();
+                for (dr, dc) in (-1i32..=1).flat_map(|dr| (-1i32..=1).map(move |dc| (dr, dc))) {
+                    let (rr, cc) = (r as i32 + dr, c as i32 + dc);
+                    if (dr, dc) == (0, 0)
+                        || rr < 0
+                        || cc < 0
+                        || rr >= SIDE as i32
+                        || cc >= SIDE as i32
+                    {
+                        continue;
+                    }
+                    let v = out[rr as usize * SIDE + cc as usize];
+                    if !v.is_nan() {
+                        vals.push(v);
+                    }
+                }
+                if vals.is_empty() {
+                    left = true;
+                } else {
+                    let w = 1.0 / vals.len() as f32;
+                    out[i] = vals.iter().map(|&v| v * w).sum();
+                }
+            }
+            if !left {
+                break;
+            }
+        }
+        for _ in 0..FILL_RELAX_SWEEPS {
+            let mut moved = false;
+            for r in r0..=r1 {
+                for c in c0..=c1 {
+                    if !is_hole(r, c) {
+                        continue;
+                    }
+                    let mut vals = vec::Vec::new();
+                    for (rr, cc) in [
+                        (r.wrapping_sub(1), c),
+                        (r + 1, c),
+                        (r, c.wrapping_sub(1)),
+                        (r, c + 1),
+                    ] {
+                        if rr < SIDE && cc < SIDE {
+                            vals.push(out[rr * SIDE + cc]);
+                        }
+                    }
+                    let o = &mut out[r * SIDE + c];
+                    let w = 1.0 / vals.len() as f32;
+                    let mean: f32 = vals.iter().map(|&v| v * w).sum();
+                    let v = *o + FILL_OMEGA * (mean - *o);
+                    let v = if v.is_finite() { v } else { mean };
+                    moved |= (v - *o).abs() > FILL_TOLERANCE * v.abs().max(1.0);
+                    *o = v;
+                }
+            }
+            if !moved {
+                break;
+            }
+        }
+    }
+
+    /// The masked fill gives the full scans' bits: scattered holes, blobs, lines,
+    /// holes on the crop's edges and corners, a crop that is mostly holes.
+    #[test]
+    fn masked_fill_matches_full_scans() {
+        let (w, h) = (240, 230);
+        let mut seed = 5u32;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed
+        };
+        for case in 0..4 {
+            let mut data = ramp(w, h);
+            for (i, d) in data.iter_mut().enumerate() {
+                *d += ((i * 7919) % 113) as f32 * 1e-4;
+                let hole = match case {
+                    0 => next() % 7 == 0,
+                    1 => (i / w) % 50 < 12 && (i % w) % 40 < 15,
+                    2 => next() % 10 < 9,
+                    _ => i / w < 8 || i % w > 225 || next() % 97 == 0,
+                };
+                if hole {
+                    *d = [f32::NAN, 0.0, f32::INFINITY][i % 3];
+                }
+            }
+            let frame = DepthFrame::Metres {
+                data: &data,
+                width: w,
+                height: h,
+            };
+            let crop = Crop { top: 3, left: 7 };
+            let mut want = vec![0f32; MAP_PIXELS];
+            fill_by_full_scans(&frame, crop, &mut want);
+            let mut got = vec![0f32; MAP_PIXELS];
+            let stats = prepare_depth(&frame, crop, &mut got).unwrap();
+            assert!(stats.filled > 0);
+            let sum: f64 = want.iter().map(|&d| d as f64).sum();
+            let mean = (sum / MAP_PIXELS as f64) as f32;
+            for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+                let w = (w - mean).clamp(-1.0, 1.0);
+                assert_eq!(g.to_bits(), w.to_bits(), "case {case} pixel {i}");
+            }
+        }
     }
 
     #[test]
