@@ -934,10 +934,12 @@ mod arm_dsp {
     //! odd lanes `(a1, a3)`, rows 0..4 in turn. The inner loop per quad is
     //! one weight load and its two `SXTB16`, two 4-register `LDM`s of the
     //! expanded rows and 8 `SMLAD`: 13 instructions for 16 multiply-adds,
-    //! in 12 registers (the loop state lives on the stack). One assembly
-    //! call runs up to 64 weight rows and stores their i32 sums; the f32
-    //! epilogue (`sum * (row scale * weight scale)`, as the portable kernel)
-    //! runs over those. Reductions that are not a multiple of 8 (none in the
+    //! in 12 registers; four quads an iteration, whose end test (the rows
+    //! pointer against r6) takes 2 more (r6 and r7, the next sum's address,
+    //! are saved around the loop; the rest of its state lives on the stack).
+    //! One assembly call runs up to 64 weight rows and stores their i32 sums;
+    //! the f32 epilogue (`sum * (row scale * weight scale)`, as the portable
+    //! kernel) runs over those, two columns at a time. Reductions that are not a multiple of 8 (none in the
     //! TF-Grasp family) or longer than the scratch run the portable kernel.
     //!
     //! The sums are exact in i32 (|k x 127 x 127| < 2^31 for every k below
@@ -986,23 +988,24 @@ mod arm_dsp {
         }
 
         /// One quad of the block's inner loop (see [`dot4`]): c0..c3 are
-        /// r0..r3, the expanded rows come through r8..r11.
+        /// r0..r3, the expanded rows (pointer r4) come through r8..r11, the
+        /// weight word (pointer r5) through lr, its even lanes r12.
         macro_rules! quad {
             () => {
                 concat!(
-                    "ldr {x}, [{w}], #4\n",
-                    "ldm {a}!, {{r8, r9, r10, r11}}\n",
-                    "sxtb16 {we}, {x}\n",
-                    "sxtb16 {x}, {x}, ror #8\n",
-                    "smlad r0, r8, {we}, r0\n",
-                    "smlad r0, r9, {x}, r0\n",
-                    "smlad r1, r10, {we}, r1\n",
-                    "smlad r1, r11, {x}, r1\n",
-                    "ldm {a}!, {{r8, r9, r10, r11}}\n",
-                    "smlad r2, r8, {we}, r2\n",
-                    "smlad r2, r9, {x}, r2\n",
-                    "smlad r3, r10, {we}, r3\n",
-                    "smlad r3, r11, {x}, r3\n",
+                    "ldr lr, [r5], #4\n",
+                    "ldm r4!, {{r8, r9, r10, r11}}\n",
+                    "sxtb16 r12, lr\n",
+                    "sxtb16 lr, lr, ror #8\n",
+                    "smlad r0, r8, r12, r0\n",
+                    "smlad r0, r9, lr, r0\n",
+                    "smlad r1, r10, r12, r1\n",
+                    "smlad r1, r11, lr, r1\n",
+                    "ldm r4!, {{r8, r9, r10, r11}}\n",
+                    "smlad r2, r8, r12, r2\n",
+                    "smlad r2, r9, lr, r2\n",
+                    "smlad r3, r10, r12, r3\n",
+                    "smlad r3, r11, lr, r3\n",
                 )
             };
         }
@@ -1057,7 +1060,8 @@ mod arm_dsp {
         /// For each of `cols` weight rows (the first at `w`, the next
         /// `4 * quads + skip` bytes further), the dot products of its first
         /// `4 * quads` int8 values with the 4 expanded rows at `a`, into
-        /// `sums` (4 per weight row). Two quads an iteration.
+        /// `sums` (4 per weight row). Four quads an iteration, entered
+        /// half-way when the number of quad pairs is odd.
         ///
         /// # Safety
         /// `quads` is even and at least 2, `cols >= 1`; `a` (`8 * quads`
@@ -1072,49 +1076,61 @@ mod arm_dsp {
             cols: usize,
             sums: *mut [i32; 4],
         ) {
-            // SAFETY: the caller guarantees the reads and writes. The stack
-            // frame (24 bytes, 8-byte aligned as the AAPCS wants) holds
-            //   [sp] end of the rows, [sp+4] their start, [sp+8] the next sum,
-            //   [sp+12] weight rows left, [sp+16] skip,
-            // and is popped before the end; each loop ends (the rows pointer
-            // advances 64 bytes an iteration up to their end, an even
-            // number of quads; the column count falls to 0).
+            // SAFETY: the caller guarantees the reads and writes. Every
+            // operand names its register, so that r6 and r7, which operands
+            // cannot name (LLVM's base and frame pointers), stay free; they
+            // are pushed and popped around the loops: r6 holds the end of
+            // the rows, r7 the next sum. The stack frame below them (16
+            // bytes, so 24 with r6/r7 and 8-byte aligned as the AAPCS wants)
+            // holds
+            //   [sp] the rows' start, [sp+4] skip, [sp+8] weight rows left,
+            //   [sp+12] whether the number of quad pairs is odd,
+            // and is popped before the end. Each loop ends: the rows pointer
+            // advances 32 bytes a quad from its start to its end, two or
+            // four quads at a time, landing on the end (an even number of
+            // quads, the odd pair first); the column count falls to 0.
             // r0..r3 (the sums) and r8..r11 (the rows) are declared clobbered.
             unsafe {
                 asm!(
-                    "sub sp, sp, #24",
-                    "add {x}, {a}, r0, lsl #5",
-                    "str {x}, [sp]",
-                    "str {a}, [sp, #4]",
-                    "str r2, [sp, #8]",
-                    "str r1, [sp, #12]",
-                    "str r3, [sp, #16]",
+                    "push {{r6, r7}}",
+                    "sub sp, sp, #16",
+                    "add r6, r4, r0, lsl #5",
+                    "mov r7, r2",
+                    "and r0, r0, #2",
+                    "str r0, [sp, #12]",
+                    "str r4, [sp]",
+                    "str r3, [sp, #4]",
+                    "str r1, [sp, #8]",
                     "3:",
-                    "mov r0, #0",
                     "mov r1, #0",
                     "mov r2, #0",
                     "mov r3, #0",
+                    "ldr r0, [sp, #12]",
+                    "cbz r0, 1f",
+                    "mov r0, #0",
+                    "b 2f",
                     "1:",
                     quad!(),
                     quad!(),
-                    "ldr {x}, [sp]",
-                    "cmp {a}, {x}",
+                    "2:",
+                    quad!(),
+                    quad!(),
+                    "cmp r4, r6",
                     "bne 1b",
-                    "ldr {x}, [sp, #8]",
-                    "stm {x}!, {{r0, r1, r2, r3}}",
-                    "str {x}, [sp, #8]",
-                    "ldr {x}, [sp, #16]",
-                    "add {w}, {w}, {x}",
-                    "ldr {a}, [sp, #4]",
-                    "ldr {x}, [sp, #12]",
-                    "subs {x}, {x}, #1",
-                    "str {x}, [sp, #12]",
+                    "stm r7!, {{r0, r1, r2, r3}}",
+                    "ldr lr, [sp, #4]",
+                    "add r5, r5, lr",
+                    "ldr r4, [sp]",
+                    "ldr lr, [sp, #8]",
+                    "subs lr, lr, #1",
+                    "str lr, [sp, #8]",
                     "bne 3b",
-                    "add sp, sp, #24",
-                    a = inout(reg) a => _,
-                    w = inout(reg) w => _,
-                    we = out(reg) _,
-                    x = out(reg) _,
+                    "add sp, sp, #16",
+                    "pop {{r6, r7}}",
+                    inout("r4") a => _,
+                    inout("r5") w => _,
+                    out("r12") _,
+                    out("lr") _,
                     inout("r0") quads => _,
                     inout("r1") cols => _,
                     inout("r2") sums => _,
@@ -1263,8 +1279,10 @@ mod arm_dsp {
     /// The f32 epilogue of a block of 4 rows: `out[r * n + j] (+)= sums[j][r]
     /// as f32 * (sr[r] * ws[j])` for the `sums.len()` columns `j` (the
     /// portable kernel's operations; on a hard-float target as assembly, 4
-    /// rows a column: one `VLDM` of the 4 sums, 4 `VCVT`, 8 `VMUL`, 4 stores).
-    /// Not inlined: one copy for the four scratch sizes of [`blocks`] (flash).
+    /// rows by 2 columns an iteration: one `VLDM` of the 8 sums and one of
+    /// the 2 weight scales, 8 `VCVT`, 16 `VMUL`, one 2-float `VSTM` a row; an
+    /// odd last column as the portable loop). Not inlined: one copy for the
+    /// four scratch sizes of [`blocks`] (flash).
     #[inline(never)]
     fn epilogue4(
         sums: &[[i32; ROWS]],
@@ -1275,38 +1293,52 @@ mod arm_dsp {
         acc: bool,
     ) {
         let cols = sums.len().min(ws.len());
+        #[allow(unused_mut)]
+        let mut done = 0;
         #[cfg(tfgrasp_arm_fpu)]
-        if cols > 0 && out.len() >= (ROWS - 1) * n + cols {
+        if cols >= 2 && out.len() >= (ROWS - 1) * n + cols {
             let o = out.as_mut_ptr();
             macro_rules! columns {
                 ($($acc:literal)?) => {
-                    // SAFETY: `cols >= 1` columns: sums[..cols] (4 i32 each)
-                    // and ws[..cols] are readable, out[r * n..][..cols] for
-                    // r < 4 writable (checked above); sr is 4 floats on the
-                    // stack. d0-d9 are declared clobbered; no stack use.
+                    // SAFETY: `cols / 2 >= 1` column pairs: sums[..cols] (4
+                    // i32 each) and ws[..cols] are readable, out[r * n..][..cols]
+                    // for r < 4 writable (checked above); sr is 4 floats on the
+                    // stack. d0-d13 are declared clobbered; no stack use.
                     unsafe {
                         core::arch::asm!(
                             "vldm {sr}, {{s16-s19}}",
                             "2:",
-                            "vldmia {d}!, {{s0-s3}}",
-                            "vldmia {w}!, {{s4}}",
+                            "vldmia {d}!, {{s0-s7}}",
+                            "vldmia {w}!, {{s8-s9}}",
                             "vcvt.f32.s32 s0, s0",
                             "vcvt.f32.s32 s1, s1",
                             "vcvt.f32.s32 s2, s2",
                             "vcvt.f32.s32 s3, s3",
-                            "vmul.f32 s8, s16, s4",
-                            "vmul.f32 s9, s17, s4",
-                            "vmul.f32 s10, s18, s4",
-                            "vmul.f32 s11, s19, s4",
-                            "vmul.f32 s0, s0, s8",
-                            "vmul.f32 s1, s1, s9",
-                            "vmul.f32 s2, s2, s10",
-                            "vmul.f32 s3, s3, s11",
+                            "vcvt.f32.s32 s4, s4",
+                            "vcvt.f32.s32 s5, s5",
+                            "vcvt.f32.s32 s6, s6",
+                            "vcvt.f32.s32 s7, s7",
+                            "vmul.f32 s10, s16, s8",
+                            "vmul.f32 s11, s16, s9",
+                            "vmul.f32 s12, s17, s8",
+                            "vmul.f32 s13, s17, s9",
+                            "vmul.f32 s20, s0, s10",
+                            "vmul.f32 s21, s4, s11",
+                            "vmul.f32 s22, s1, s12",
+                            "vmul.f32 s23, s5, s13",
+                            "vmul.f32 s10, s18, s8",
+                            "vmul.f32 s11, s18, s9",
+                            "vmul.f32 s12, s19, s8",
+                            "vmul.f32 s13, s19, s9",
+                            "vmul.f32 s24, s2, s10",
+                            "vmul.f32 s25, s6, s11",
+                            "vmul.f32 s26, s3, s12",
+                            "vmul.f32 s27, s7, s13",
                             $($acc,)?
-                            "vstmia {o0}!, {{s0}}",
-                            "vstmia {o1}!, {{s1}}",
-                            "vstmia {o2}!, {{s2}}",
-                            "vstmia {o3}!, {{s3}}",
+                            "vstmia {o0}!, {{s20-s21}}",
+                            "vstmia {o1}!, {{s22-s23}}",
+                            "vstmia {o2}!, {{s24-s25}}",
+                            "vstmia {o3}!, {{s26-s27}}",
                             "subs {n}, {n}, #1",
                             "bne 2b",
                             sr = in(reg) sr.as_ptr(),
@@ -1316,10 +1348,11 @@ mod arm_dsp {
                             o1 = inout(reg) o.add(n) => _,
                             o2 = inout(reg) o.add(2 * n) => _,
                             o3 = inout(reg) o.add(3 * n) => _,
-                            n = inout(reg) cols => _,
+                            n = inout(reg) cols / 2 => _,
                             out("d0") _, out("d1") _, out("d2") _, out("d3") _,
                             out("d4") _, out("d5") _, out("d6") _, out("d7") _,
-                            out("d8") _, out("d9") _,
+                            out("d8") _, out("d9") _, out("d10") _, out("d11") _,
+                            out("d12") _, out("d13") _,
                             options(nostack),
                         );
                     }
@@ -1327,16 +1360,16 @@ mod arm_dsp {
             }
             if acc {
                 columns!(
-                    "vldr s12, [{o0}]\nvldr s13, [{o1}]\nvldr s14, [{o2}]\nvldr s15, [{o3}]\nvadd.f32 s0, s12, s0\nvadd.f32 s1, s13, s1\nvadd.f32 s2, s14, s2\nvadd.f32 s3, s15, s3"
+                    "vldm {o0}, {{s0-s1}}\nvldm {o1}, {{s2-s3}}\nvldm {o2}, {{s4-s5}}\nvldm {o3}, {{s6-s7}}\nvadd.f32 s20, s0, s20\nvadd.f32 s21, s1, s21\nvadd.f32 s22, s2, s22\nvadd.f32 s23, s3, s23\nvadd.f32 s24, s4, s24\nvadd.f32 s25, s5, s25\nvadd.f32 s26, s6, s26\nvadd.f32 s27, s7, s27"
                 );
             } else {
                 columns!();
             }
-            return;
+            done = cols & !1;
         }
         for (r, sr) in sr.into_iter().enumerate() {
-            let o = &mut out[r * n..][..cols];
-            for ((o, d), ws) in o.iter_mut().zip(&sums[..cols]).zip(&ws[..cols]) {
+            let o = &mut out[r * n..][done..cols];
+            for ((o, d), ws) in o.iter_mut().zip(&sums[done..cols]).zip(&ws[done..cols]) {
                 write(o, d[r] as f32 * (sr * ws), acc);
             }
         }
@@ -1373,10 +1406,11 @@ mod arm_dsp {
         }
     }
 
-    /// [`gemm_i8`] with a scratch of `WORDS` words (at least `2 * k`; the
-    /// caller checked that the operands cover the shapes and that `k` is a
-    /// multiple of 8).
-    #[inline(never)]
+    /// [`gemm_i8`] with a zeroed stack scratch of `WORDS` words (at least
+    /// `2 * k`; the caller checked that the operands cover the shapes and
+    /// that `k` is a multiple of 8). Only the scratch's size is generic: the
+    /// loops are one copy, [`rows_blocks`] (flash).
+    #[inline(always)]
     fn blocks<const WORDS: usize>(
         a: &[i8],
         s: &[f32],
@@ -1385,9 +1419,24 @@ mod arm_dsp {
         out: &mut [f32],
         acc: bool,
     ) {
+        let mut scratch = [0u32; WORDS];
+        rows_blocks(a, s, m, w, out, acc, &mut scratch);
+    }
+
+    /// The blocks of 4 rows of [`gemm_i8`], with `scratch` (at least `2 * k`
+    /// words) for their expanded form.
+    #[inline(never)]
+    fn rows_blocks(
+        a: &[i8],
+        s: &[f32],
+        m: usize,
+        w: &Matrix<'_, i8>,
+        out: &mut [f32],
+        acc: bool,
+        scratch: &mut [u32],
+    ) {
         let (k, n) = (w.cols, w.rows);
         let quads = k / 4;
-        let mut scratch = [0u32; WORDS];
         let scratch = &mut scratch[..quads * QUAD_WORDS];
         let mut sums = [[0i32; ROWS]; COLS];
         let mut i = 0;
