@@ -946,6 +946,7 @@ mod arm_dsp {
     //! 2^17), so the results equal the portable kernel's bit for bit.
 
     use super::*;
+    use core::mem::MaybeUninit;
 
     /// Input rows of a block.
     const ROWS: usize = 4;
@@ -1229,9 +1230,10 @@ mod arm_dsp {
     pub(super) use insn::{sxtb16, sxtb16_ror8};
 
     /// Writes the expanded, interleaved form of `rows` rows of `a` (each `k`
-    /// long; the missing ones of a block as zeros) for `quads` quads.
+    /// long; the missing ones of a block as zeros) for `quads` quads: every
+    /// word of `scratch[..quads * QUAD_WORDS]`.
     #[inline(never)]
-    fn expand(a: &[i8], k: usize, rows: usize, quads: usize, scratch: &mut [u32]) {
+    fn expand(a: &[i8], k: usize, rows: usize, quads: usize, scratch: &mut [MaybeUninit<u32>]) {
         let full = rows == ROWS
             && quads >= 2
             && quads.is_multiple_of(2)
@@ -1249,7 +1251,7 @@ mod arm_dsp {
                         a.as_ptr().add(2 * pair * k),
                         k,
                         quads,
-                        scratch.as_mut_ptr().add(4 * pair),
+                        scratch.as_mut_ptr().add(4 * pair).cast::<u32>(),
                     )
                 };
             }
@@ -1270,8 +1272,8 @@ mod arm_dsp {
                     }
                     None => (0, 0),
                 };
-                scratch[q * QUAD_WORDS + 2 * r] = even;
-                scratch[q * QUAD_WORDS + 2 * r + 1] = odd;
+                scratch[q * QUAD_WORDS + 2 * r] = MaybeUninit::new(even);
+                scratch[q * QUAD_WORDS + 2 * r + 1] = MaybeUninit::new(odd);
             }
         }
     }
@@ -1281,8 +1283,7 @@ mod arm_dsp {
     /// portable kernel's operations; on a hard-float target as assembly, 4
     /// rows by 2 columns an iteration: one `VLDM` of the 8 sums and one of
     /// the 2 weight scales, 8 `VCVT`, 16 `VMUL`, one 2-float `VSTM` a row; an
-    /// odd last column as the portable loop). Not inlined: one copy for the
-    /// four scratch sizes of [`blocks`] (flash).
+    /// odd last column as the portable loop). Not inlined (flash).
     #[inline(never)]
     fn epilogue4(
         sums: &[[i32; ROWS]],
@@ -1391,52 +1392,22 @@ mod arm_dsp {
             && w.scales.len() >= n
             && w.stride >= k
             && (n == 0 || w.data.len() >= (n - 1) * w.stride + k);
-        // One scratch size per range of `k`, so that short reductions clear
-        // a short scratch.
         if !covered || k == 0 || k % 8 != 0 || k > MAX_K {
             gemm_i8_body(a, s, m, w, out, acc)
-        } else if k <= 64 {
-            blocks::<{ 64 / 4 * QUAD_WORDS }>(a, s, m, w, out, acc)
-        } else if k <= 192 {
-            blocks::<{ 192 / 4 * QUAD_WORDS }>(a, s, m, w, out, acc)
-        } else if k <= 384 {
-            blocks::<{ 384 / 4 * QUAD_WORDS }>(a, s, m, w, out, acc)
         } else {
-            blocks::<{ MAX_K / 4 * QUAD_WORDS }>(a, s, m, w, out, acc)
+            blocks(a, s, m, w, out, acc)
         }
     }
 
-    /// [`gemm_i8`] with a zeroed stack scratch of `WORDS` words (at least
-    /// `2 * k`; the caller checked that the operands cover the shapes and
-    /// that `k` is a multiple of 8). Only the scratch's size is generic: the
-    /// loops are one copy, [`rows_blocks`] (flash).
-    #[inline(always)]
-    fn blocks<const WORDS: usize>(
-        a: &[i8],
-        s: &[f32],
-        m: usize,
-        w: &Matrix<'_, i8>,
-        out: &mut [f32],
-        acc: bool,
-    ) {
-        let mut scratch = [0u32; WORDS];
-        rows_blocks(a, s, m, w, out, acc, &mut scratch);
-    }
-
-    /// The blocks of 4 rows of [`gemm_i8`], with `scratch` (at least `2 * k`
-    /// words) for their expanded form.
+    /// [`gemm_i8`] in blocks of 4 rows (the caller checked that the operands
+    /// cover the shapes and that `k` is a multiple of 8 up to [`MAX_K`]).
+    /// The stack scratch for the expanded rows is left uninitialised: each
+    /// block's [`expand`] writes all of it that [`insn::dot4`] reads.
     #[inline(never)]
-    fn rows_blocks(
-        a: &[i8],
-        s: &[f32],
-        m: usize,
-        w: &Matrix<'_, i8>,
-        out: &mut [f32],
-        acc: bool,
-        scratch: &mut [u32],
-    ) {
+    fn blocks(a: &[i8], s: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut [f32], acc: bool) {
         let (k, n) = (w.cols, w.rows);
         let quads = k / 4;
+        let mut scratch = [MaybeUninit::<u32>::uninit(); MAX_K / 4 * QUAD_WORDS];
         let scratch = &mut scratch[..quads * QUAD_WORDS];
         let mut sums = [[0i32; ROWS]; COLS];
         let mut i = 0;
@@ -1447,12 +1418,13 @@ mod arm_dsp {
             while col < n {
                 let cols = COLS.min(n - col);
                 // SAFETY: quads is even and >= 2 (k a multiple of 8, k >= 8),
-                // cols >= 1; the scratch holds 8 * quads words, the weight
+                // cols >= 1; the scratch holds 8 * quads words, all written
+                // by `expand` above, the weight
                 // rows col..col + cols lie in `w.data` (checked by the
                 // caller), and `sums` has COLS >= cols entries.
                 unsafe {
                     insn::dot4(
-                        scratch.as_ptr(),
+                        scratch.as_ptr().cast::<u32>(),
                         w.data.as_ptr().add(col * w.stride),
                         quads,
                         w.stride - k,
