@@ -936,7 +936,8 @@ mod arm_dsp {
     //! expanded rows and 8 `SMLAD`: 13 instructions for 16 multiply-adds,
     //! in 12 registers; four quads an iteration, whose end test (the rows
     //! pointer against r6) takes 2 more (r6 and r7, the next sum's address,
-    //! are saved around the loop; the rest of its state lives on the stack).
+    //! are saved around the loop; the rest of its state lives on the stack),
+    //! and each weight row's first quad starts the sums with `SMUAD`.
     //! One assembly call runs up to 64 weight rows and stores their i32 sums;
     //! the f32 epilogue (`sum * (row scale * weight scale)`, as the portable
     //! kernel) runs over those, two columns at a time. Reductions that are not a multiple of 8 (none in the
@@ -1011,6 +1012,29 @@ mod arm_dsp {
             };
         }
 
+        /// The first quad of a weight row: [`quad`] with `SMUAD` (the dual
+        /// product without an accumulator) starting each sum, so that the
+        /// sums need no zeroing.
+        macro_rules! quad_first {
+            () => {
+                concat!(
+                    "ldr lr, [r5], #4\n",
+                    "ldm r4!, {{r8, r9, r10, r11}}\n",
+                    "sxtb16 r12, lr\n",
+                    "sxtb16 lr, lr, ror #8\n",
+                    "smuad r0, r8, r12\n",
+                    "smlad r0, r9, lr, r0\n",
+                    "smuad r1, r10, r12\n",
+                    "smlad r1, r11, lr, r1\n",
+                    "ldm r4!, {{r8, r9, r10, r11}}\n",
+                    "smuad r2, r8, r12\n",
+                    "smlad r2, r9, lr, r2\n",
+                    "smuad r3, r10, r12\n",
+                    "smlad r3, r11, lr, r3\n",
+                )
+            };
+        }
+
         /// Expands rows `p0` and `p0 + k` (bytes) for `quads` quads into
         /// words `4 * q..4 * q + 4` of every 8 at `out`: row 0's even and odd
         /// lanes, then row 1's (see [`super::expand`]). Two quads an iteration.
@@ -1061,8 +1085,10 @@ mod arm_dsp {
         /// For each of `cols` weight rows (the first at `w`, the next
         /// `4 * quads + skip` bytes further), the dot products of its first
         /// `4 * quads` int8 values with the 4 expanded rows at `a`, into
-        /// `sums` (4 per weight row). Four quads an iteration, entered
-        /// half-way when the number of quad pairs is odd.
+        /// `sums` (4 per weight row). A weight row's first quad starts the
+        /// sums ([`quad_first`]), the other `quads - 1` (odd) run four an
+        /// iteration, the first iteration entered at its second quad (`quads`
+        /// a multiple of 4) or its last.
         ///
         /// # Safety
         /// `quads` is even and at least 2, `cols >= 1`; `a` (`8 * quads`
@@ -1084,37 +1110,42 @@ mod arm_dsp {
             // the rows, r7 the next sum. The stack frame below them (16
             // bytes, so 24 with r6/r7 and 8-byte aligned as the AAPCS wants)
             // holds
-            //   [sp] the rows' start, [sp+4] skip, [sp+8] weight rows left,
-            //   [sp+12] whether the number of quad pairs is odd,
-            // and is popped before the end. Each loop ends: the rows pointer
-            // advances 32 bytes a quad from its start to its end, two or
-            // four quads at a time, landing on the end (an even number of
-            // quads, the odd pair first); the column count falls to 0.
-            // r0..r3 (the sums) and r8..r11 (the rows) are declared clobbered.
+            //   [sp] the rows' start, [sp+4] skip, [sp+8] the end of the
+            //   weight rows (w + cols * (4 * quads + skip)), [sp+12] whether
+            //   quads is 2 more than a multiple of 4,
+            // and is popped before the end. The loads, SXTB16, SMUAD and
+            // SMLAD of `quad_first` leave the flags of the entry's CMP. Each
+            // loop ends: the rows pointer advances 32 bytes a quad from its
+            // start, one quad and then one or three (quads - 1 being odd),
+            // then four at a time, landing on its end; the weight pointer
+            // advances one row a column up to its end.
+            // r0..r3 (the sums), r8..r11 (the rows), r12 and lr (the weight
+            // word) are declared clobbered; r4 and r5 are the two pointers.
             unsafe {
                 asm!(
                     "push {{r6, r7}}",
                     "sub sp, sp, #16",
                     "add r6, r4, r0, lsl #5",
                     "mov r7, r2",
+                    "add r12, r3, r0, lsl #2",
+                    "mla r12, r12, r1, r5",
+                    "str r12, [sp, #8]",
                     "and r0, r0, #2",
                     "str r0, [sp, #12]",
                     "str r4, [sp]",
                     "str r3, [sp, #4]",
-                    "str r1, [sp, #8]",
                     "3:",
-                    "mov r1, #0",
-                    "mov r2, #0",
-                    "mov r3, #0",
-                    "ldr r0, [sp, #12]",
-                    "cbz r0, 1f",
-                    "mov r0, #0",
-                    "b 2f",
+                    "ldr lr, [sp, #12]",
+                    "cmp lr, #0",
+                    quad_first!(),
+                    "bne 7f",
+                    "b 6f",
                     "1:",
                     quad!(),
+                    "6:",
                     quad!(),
-                    "2:",
                     quad!(),
+                    "7:",
                     quad!(),
                     "cmp r4, r6",
                     "bne 1b",
@@ -1123,8 +1154,7 @@ mod arm_dsp {
                     "add r5, r5, lr",
                     "ldr r4, [sp]",
                     "ldr lr, [sp, #8]",
-                    "subs lr, lr, #1",
-                    "str lr, [sp, #8]",
+                    "cmp r5, lr",
                     "bne 3b",
                     "add sp, sp, #16",
                     "pop {{r6, r7}}",
