@@ -144,9 +144,7 @@ impl<'b, N: Numerics> Tokens<'b, N> {
             }
             for (r, (src, inv)) in tile.chunks_exact(dim).zip(inv).enumerate() {
                 let t = token(chunk * TILE_ROWS + r);
-                for (a, v) in self.acts[t * dim..][..dim].iter_mut().zip(src) {
-                    *a = N::store(*v, inv);
-                }
+                N::store_row(src, inv, &mut self.acts[t * dim..][..dim]);
             }
         }
     }
@@ -313,9 +311,7 @@ fn sqrt(v: f32) -> f32 {
 /// Converts a row to kernel input at a fixed (calibrated) scale.
 #[inline(always)]
 fn kernel_row<N: Numerics>(src: &[f32], inv_scale: f32, dst: &mut [N::KernelIn]) {
-    for (d, s) in dst.iter_mut().zip(src) {
-        *d = N::to_kernel(*s, inv_scale);
-    }
+    N::to_kernel_row(src, inv_scale, dst);
 }
 
 /// Converts the `dim`-wide rows of `src` to kernel input, each at its own

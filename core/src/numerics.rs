@@ -67,6 +67,22 @@ pub trait Numerics: 'static {
     fn load(act: Self::Act, scale: f32) -> f32;
     /// Converts `value` to a kernel input.
     fn to_kernel(value: f32, inv_scale: f32) -> Self::KernelIn;
+    /// [`Numerics::to_kernel`] of each element of `src` into `dst` (as far
+    /// as both go).
+    #[inline(always)]
+    fn to_kernel_row(src: &[f32], inv_scale: f32, dst: &mut [Self::KernelIn]) {
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d = Self::to_kernel(*s, inv_scale);
+        }
+    }
+    /// [`Numerics::store`] of each element of `src` into `dst` (as far as
+    /// both go).
+    #[inline(always)]
+    fn store_row(src: &[f32], inv_scale: f32, dst: &mut [Self::Act]) {
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d = Self::store(*s, inv_scale);
+        }
+    }
     /// The value a kernel input stands for.
     fn from_kernel(k: Self::KernelIn, scale: f32) -> f32;
     /// A stored activation as kernel input at the same scale.
@@ -183,6 +199,142 @@ pub fn quantize_i8_branch_free(value: f32, inv_scale: f32) -> i8 {
     ((magnitude ^ sign) - sign) as i8
 }
 
+/// The integer half of [`quantize_row`] for 4 elements: their truncated
+/// magnitudes (`$m0..$m3`, FPU registers) clamped, signed with the scaled
+/// values' sign bits (`$q0..$q3`), packed into one word and stored.
+#[cfg(tfgrasp_arm_fpu)]
+macro_rules! quantize_row_word {
+    ($m0:literal, $m1:literal, $m2:literal, $m3:literal,
+     $q0:literal, $q1:literal, $q2:literal, $q3:literal) => {
+        concat!(
+            "vmov {m0}, {m1}, ",
+            $m0,
+            ", ",
+            $m1,
+            "\n",
+            "vmov {m2}, {m3}, ",
+            $m2,
+            ", ",
+            $m3,
+            "\n",
+            "vmov {q0}, {q1}, ",
+            $q0,
+            ", ",
+            $q1,
+            "\n",
+            "vmov {q2}, {q3}, ",
+            $q2,
+            ", ",
+            $q3,
+            "\n",
+            "usat {m0}, #7, {m0}\n",
+            "usat {m1}, #7, {m1}\n",
+            "usat {m2}, #7, {m2}\n",
+            "usat {m3}, #7, {m3}\n",
+            "eor {m0}, {m0}, {q0}, asr #31\n",
+            "eor {m1}, {m1}, {q1}, asr #31\n",
+            "eor {m2}, {m2}, {q2}, asr #31\n",
+            "eor {m3}, {m3}, {q3}, asr #31\n",
+            "sub {m0}, {m0}, {q0}, asr #31\n",
+            "sub {m1}, {m1}, {q1}, asr #31\n",
+            "sub {m2}, {m2}, {q2}, asr #31\n",
+            "sub {m3}, {m3}, {q3}, asr #31\n",
+            "bfi {m0}, {m1}, #8, #8\n",
+            "bfi {m0}, {m2}, #16, #8\n",
+            "bfi {m0}, {m3}, #24, #8\n",
+            "str {m0}, [{d}], #4\n",
+        )
+    };
+}
+/// [`quantize_i8`] of each element of `src` into `dst` (as far as both go).
+/// On an Arm FPU eight elements an iteration run as assembly: the
+/// instructions the compiler emits for [`quantize_i8_branch_free`], in its
+/// order per element (`VMUL`, `VABS`, `VADD` of 0.5, the saturating
+/// `VCVT.S32.F32`, `USAT` to 7 bits, the sign restored by `EOR`/`SUB` with
+/// the value's sign bit spread by `ASR`), with one `VLDM` of the 8 inputs,
+/// 2-register `VMOV`s and the bytes packed (`BFI`) into one store per 4:
+/// 75 instructions per 8 elements where the compiled loop takes 11 an
+/// element. The rest of the row (fewer than 8) runs [`quantize_i8`]. Not
+/// inlined: one copy for all its callers (flash).
+#[inline(never)]
+pub fn quantize_row(src: &[f32], inv_scale: f32, dst: &mut [i8]) {
+    let len = src.len().min(dst.len());
+    #[allow(unused_mut)]
+    let mut done = 0;
+    #[cfg(tfgrasp_arm_fpu)]
+    if len >= 8 {
+        // SAFETY: `len / 8 >= 1` iterations read 8 floats from `src` and
+        // write 8 bytes to `dst` each, within the first `len` elements of
+        // both (any alignment: the Cortex-M7 allows unaligned word stores).
+        // FPU registers s0-s15, s30 and s31 are declared clobbered (d0-d7,
+        // d15); no stack use.
+        unsafe {
+            core::arch::asm!(
+                "vmov s30, {inv}",
+                "vmov.f32 s31, #0.5",
+                "2:",
+                "vldmia {s}!, {{s0-s7}}",
+                "vmul.f32 s0, s0, s30",
+                "vmul.f32 s1, s1, s30",
+                "vmul.f32 s2, s2, s30",
+                "vmul.f32 s3, s3, s30",
+                "vmul.f32 s4, s4, s30",
+                "vmul.f32 s5, s5, s30",
+                "vmul.f32 s6, s6, s30",
+                "vmul.f32 s7, s7, s30",
+                "vabs.f32 s8, s0",
+                "vabs.f32 s9, s1",
+                "vabs.f32 s10, s2",
+                "vabs.f32 s11, s3",
+                "vabs.f32 s12, s4",
+                "vabs.f32 s13, s5",
+                "vabs.f32 s14, s6",
+                "vabs.f32 s15, s7",
+                "vadd.f32 s8, s8, s31",
+                "vadd.f32 s9, s9, s31",
+                "vadd.f32 s10, s10, s31",
+                "vadd.f32 s11, s11, s31",
+                "vadd.f32 s12, s12, s31",
+                "vadd.f32 s13, s13, s31",
+                "vadd.f32 s14, s14, s31",
+                "vadd.f32 s15, s15, s31",
+                "vcvt.s32.f32 s8, s8",
+                "vcvt.s32.f32 s9, s9",
+                "vcvt.s32.f32 s10, s10",
+                "vcvt.s32.f32 s11, s11",
+                "vcvt.s32.f32 s12, s12",
+                "vcvt.s32.f32 s13, s13",
+                "vcvt.s32.f32 s14, s14",
+                "vcvt.s32.f32 s15, s15",
+                quantize_row_word!("s8", "s9", "s10", "s11", "s0", "s1", "s2", "s3"),
+                quantize_row_word!("s12", "s13", "s14", "s15", "s4", "s5", "s6", "s7"),
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                inv = in(reg) inv_scale.to_bits(),
+                s = inout(reg) src.as_ptr() => _,
+                d = inout(reg) dst.as_mut_ptr() => _,
+                n = inout(reg) len / 8 => _,
+                m0 = lateout(reg) _,
+                m1 = out(reg) _,
+                m2 = out(reg) _,
+                m3 = out(reg) _,
+                q0 = out(reg) _,
+                q1 = out(reg) _,
+                q2 = out(reg) _,
+                q3 = out(reg) _,
+                out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                out("d15") _,
+                options(nostack),
+            );
+        }
+        done = len & !7;
+    }
+    for (d, s) in dst[done..len].iter_mut().zip(&src[done..len]) {
+        *d = quantize_i8(*s, inv_scale);
+    }
+}
+
 impl Numerics for Int8 {
     const PRECISION: Precision = Precision::Int8;
     type Weight = i8;
@@ -203,6 +355,14 @@ impl Numerics for Int8 {
     #[inline(always)]
     fn to_kernel(value: f32, inv_scale: f32) -> i8 {
         quantize_i8(value, inv_scale)
+    }
+    #[inline(always)]
+    fn to_kernel_row(src: &[f32], inv_scale: f32, dst: &mut [i8]) {
+        quantize_row(src, inv_scale, dst)
+    }
+    #[inline(always)]
+    fn store_row(src: &[f32], inv_scale: f32, dst: &mut [i8]) {
+        quantize_row(src, inv_scale, dst)
     }
     #[inline(always)]
     fn from_kernel(k: i8, scale: f32) -> f32 {
