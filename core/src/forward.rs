@@ -200,6 +200,9 @@ struct LayerBufs<'b, N: Numerics> {
 #[cfg(target_arch = "x86_64")]
 mod x86;
 
+#[cfg(tfgrasp_arm_fpu)]
+mod arm;
+
 /// Whether the float steps run in the AVX-512 build (where the x86 window
 /// attention may run).
 #[inline(always)]
@@ -258,6 +261,9 @@ fn layer_norm_rows(rows: &mut [f32], dim: usize, norm: &Norm<'_>, eps: f32) {
             *inv = inv_sqrt(var + eps);
         }
         for ((x, mean), inv) in tile.chunks_exact_mut(dim).zip(mean).zip(inv) {
+            #[cfg(tfgrasp_arm_fpu)]
+            arm::normalize_row(x, mean, inv, norm.gain, norm.bias);
+            #[cfg(not(tfgrasp_arm_fpu))]
             for ((v, g), b) in x.iter_mut().zip(norm.gain).zip(norm.bias) {
                 *v = (*v - mean) * inv * g + b;
             }
