@@ -114,9 +114,7 @@ impl<'b, N: Numerics> Tokens<'b, N> {
     fn load(&self, t: usize, dst: &mut [f32]) {
         let dim = dst.len();
         let scale = self.scale(t);
-        for (d, a) in dst.iter_mut().zip(&self.acts[t * dim..][..dim]) {
-            *d = N::load(*a, scale);
-        }
+        N::load_row(&self.acts[t * dim..][..dim], scale, dst);
     }
 
     /// Stores `src` as token `t` (of width `src.len()`) at the row's own scale.

@@ -83,6 +83,14 @@ pub trait Numerics: 'static {
             *d = Self::store(*s, inv_scale);
         }
     }
+    /// [`Numerics::load`] of each element of `src` into `dst` (as far as
+    /// both go).
+    #[inline(always)]
+    fn load_row(src: &[Self::Act], scale: f32, dst: &mut [f32]) {
+        for (d, a) in dst.iter_mut().zip(src) {
+            *d = Self::load(*a, scale);
+        }
+    }
     /// The value a kernel input stands for.
     fn from_kernel(k: Self::KernelIn, scale: f32) -> f32;
     /// A stored activation as kernel input at the same scale.
@@ -335,6 +343,63 @@ pub fn quantize_row(src: &[f32], inv_scale: f32, dst: &mut [i8]) {
     }
 }
 
+/// `f32::from(src[i]) * scale` into `dst` (as far as both go): the int8
+/// [`Numerics::load`] of a row. On an Arm FPU four elements an iteration run
+/// as assembly (one word load, `SXTB`/`ASR` for the 4 bytes, 2-register
+/// `VMOV`s, 4 `VCVT.F32.S32`, which is exact for an i8, 4 `VMUL` and one
+/// `VSTM`); the rest of the row as the portable loop. Not inlined (flash).
+#[inline(never)]
+pub fn dequantize_row(src: &[i8], scale: f32, dst: &mut [f32]) {
+    let len = src.len().min(dst.len());
+    let full = if cfg!(tfgrasp_arm_fpu) { len & !3 } else { 0 };
+    #[cfg(tfgrasp_arm_fpu)]
+    if full > 0 {
+        // SAFETY: `full / 4 >= 1` iterations read 4 bytes from `src` (any
+        // alignment: the Cortex-M7 allows unaligned word loads) and write 4
+        // floats to `dst`, within the first `len` elements of both. FPU
+        // registers s0-s3 and s15 are declared clobbered (d0, d1, d7); no
+        // stack use.
+        unsafe {
+            core::arch::asm!(
+                "vmov s15, {scale}",
+                "2:",
+                "ldr {w}, [{s}], #4",
+                "sxtb {a0}, {w}",
+                "sxtb {a1}, {w}, ror #8",
+                "sxtb {a2}, {w}, ror #16",
+                "asr {a3}, {w}, #24",
+                "vmov s0, s1, {a0}, {a1}",
+                "vmov s2, s3, {a2}, {a3}",
+                "vcvt.f32.s32 s0, s0",
+                "vcvt.f32.s32 s1, s1",
+                "vcvt.f32.s32 s2, s2",
+                "vcvt.f32.s32 s3, s3",
+                "vmul.f32 s0, s0, s15",
+                "vmul.f32 s1, s1, s15",
+                "vmul.f32 s2, s2, s15",
+                "vmul.f32 s3, s3, s15",
+                "vstmia {d}!, {{s0-s3}}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                scale = in(reg) scale.to_bits(),
+                s = inout(reg) src.as_ptr() => _,
+                d = inout(reg) dst.as_mut_ptr() => _,
+                n = inout(reg) full / 4 => _,
+                w = out(reg) _,
+                a0 = out(reg) _,
+                a1 = out(reg) _,
+                a2 = out(reg) _,
+                a3 = out(reg) _,
+                out("d0") _, out("d1") _, out("d7") _,
+                options(nostack),
+            );
+        }
+    }
+    for (d, a) in dst[full..len].iter_mut().zip(&src[full..len]) {
+        *d = f32::from(*a) * scale;
+    }
+}
+
 impl Numerics for Int8 {
     const PRECISION: Precision = Precision::Int8;
     type Weight = i8;
@@ -363,6 +428,16 @@ impl Numerics for Int8 {
     #[inline(always)]
     fn store_row(src: &[f32], inv_scale: f32, dst: &mut [i8]) {
         quantize_row(src, inv_scale, dst)
+    }
+    #[inline(always)]
+    fn load_row(src: &[i8], scale: f32, dst: &mut [f32]) {
+        if cfg!(tfgrasp_arm_fpu) {
+            dequantize_row(src, scale, dst)
+        } else {
+            for (d, a) in dst.iter_mut().zip(src) {
+                *d = Self::load(*a, scale);
+            }
+        }
     }
     #[inline(always)]
     fn from_kernel(k: i8, scale: f32) -> f32 {
