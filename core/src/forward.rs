@@ -114,9 +114,7 @@ impl<'b, N: Numerics> Tokens<'b, N> {
     fn load(&self, t: usize, dst: &mut [f32]) {
         let dim = dst.len();
         let scale = self.scale(t);
-        for (d, a) in dst.iter_mut().zip(&self.acts[t * dim..][..dim]) {
-            *d = N::load(*a, scale);
-        }
+        N::load_row(&self.acts[t * dim..][..dim], scale, dst);
     }
 
     /// Stores `src` as token `t` (of width `src.len()`) at the row's own scale.
@@ -144,9 +142,7 @@ impl<'b, N: Numerics> Tokens<'b, N> {
             }
             for (r, (src, inv)) in tile.chunks_exact(dim).zip(inv).enumerate() {
                 let t = token(chunk * TILE_ROWS + r);
-                for (a, v) in self.acts[t * dim..][..dim].iter_mut().zip(src) {
-                    *a = N::store(*v, inv);
-                }
+                N::store_row(src, inv, &mut self.acts[t * dim..][..dim]);
             }
         }
     }
@@ -201,6 +197,9 @@ struct LayerBufs<'b, N: Numerics> {
 
 #[cfg(target_arch = "x86_64")]
 mod x86;
+
+#[cfg(tfgrasp_arm_fpu)]
+mod arm;
 
 /// Whether the float steps run in the AVX-512 build (where the x86 window
 /// attention may run).
@@ -260,6 +259,9 @@ fn layer_norm_rows(rows: &mut [f32], dim: usize, norm: &Norm<'_>, eps: f32) {
             *inv = inv_sqrt(var + eps);
         }
         for ((x, mean), inv) in tile.chunks_exact_mut(dim).zip(mean).zip(inv) {
+            #[cfg(tfgrasp_arm_fpu)]
+            arm::normalize_row(x, mean, inv, norm.gain, norm.bias);
+            #[cfg(not(tfgrasp_arm_fpu))]
             for ((v, g), b) in x.iter_mut().zip(norm.gain).zip(norm.bias) {
                 *v = (*v - mean) * inv * g + b;
             }
@@ -313,9 +315,7 @@ fn sqrt(v: f32) -> f32 {
 /// Converts a row to kernel input at a fixed (calibrated) scale.
 #[inline(always)]
 fn kernel_row<N: Numerics>(src: &[f32], inv_scale: f32, dst: &mut [N::KernelIn]) {
-    for (d, s) in dst.iter_mut().zip(src) {
-        *d = N::to_kernel(*s, inv_scale);
-    }
+    N::to_kernel_row(src, inv_scale, dst);
 }
 
 /// Converts the `dim`-wide rows of `src` to kernel input, each at its own
