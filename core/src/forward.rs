@@ -198,6 +198,21 @@ struct LayerBufs<'b, N: Numerics> {
 #[cfg(target_arch = "x86_64")]
 mod x86;
 
+/// `n` deterministic pseudo-random values in `[-amp, amp]` (xorshift from
+/// `seed`): inputs of the x86 vector paths' bit-equality tests.
+#[cfg(all(test, target_arch = "x86_64"))]
+fn test_values(n: usize, seed: u32, amp: f32) -> std::vec::Vec<f32> {
+    let mut s = seed.wrapping_mul(0x9e37_79b9) | 1;
+    (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 17;
+            s ^= s << 5;
+            (s as f32 / u32::MAX as f32 * 2.0 - 1.0) * amp
+        })
+        .collect()
+}
+
 #[cfg(tfgrasp_arm_fpu)]
 mod arm;
 

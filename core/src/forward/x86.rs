@@ -293,20 +293,8 @@ unsafe fn pv<const R: usize, const C: usize>(
 
 #[cfg(test)]
 mod tests {
-    use super::super::{pv_block, scores_block};
+    use super::super::{pv_block, scores_block, test_values as values};
     use super::*;
-
-    fn values(n: usize, seed: u32, amp: f32) -> std::vec::Vec<f32> {
-        let mut s = seed.wrapping_mul(0x9e37_79b9) | 1;
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (s as f32 / u32::MAX as f32 * 2.0 - 1.0) * amp
-            })
-            .collect()
-    }
 
     /// The AVX-512 head gives the portable loops' bits: heads of 1..=64
     /// columns, shifted windows and not, several heads' biases.

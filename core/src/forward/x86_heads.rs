@@ -295,20 +295,9 @@ unsafe fn atanf16(x: __m512) -> __m512 {
 
 #[cfg(test)]
 mod tests {
+    use super::super::test_values as values;
     use super::*;
     use crate::plan::TILE_ROWS;
-
-    fn values(n: usize, seed: u32, amp: f32) -> std::vec::Vec<f32> {
-        let mut s = seed.wrapping_mul(0x9e37_79b9) | 1;
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 17;
-                s ^= s << 5;
-                (s as f32 / u32::MAX as f32 * 2.0 - 1.0) * amp
-            })
-            .collect()
-    }
 
     /// The AVX-512 block gives the portable loops' bits: widths with and
     /// without a tail, full and partial blocks, offset rows.
