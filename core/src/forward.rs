@@ -201,7 +201,7 @@ mod x86;
 /// `n` deterministic pseudo-random values in `[-amp, amp]` (xorshift from
 /// `seed`): inputs of the x86 vector paths' bit-equality tests.
 #[cfg(all(test, target_arch = "x86_64"))]
-fn test_values(n: usize, seed: u32, amp: f32) -> std::vec::Vec<f32> {
+pub(crate) fn test_values(n: usize, seed: u32, amp: f32) -> std::vec::Vec<f32> {
     let mut s = seed.wrapping_mul(0x9e37_79b9) | 1;
     (0..n)
         .map(|_| {

@@ -263,8 +263,14 @@ macro_rules! quantize_row_word {
 /// 2-register `VMOV`s and the bytes packed (`BFI`) into one store per 4:
 /// 75 instructions per 8 elements where the compiled loop takes 11 an
 /// element. The rest of the row (fewer than 8) runs [`quantize_i8`]. Not
-/// inlined: one copy for all its callers (flash).
-#[inline(never)]
+/// inlined there: one copy for all its callers (flash).
+///
+/// Elsewhere inlined, so that each x86 build of the forward pass (baseline,
+/// AVX2, AVX-512, see `forward::run`) vectorises the loop for its own target
+/// features (16 lanes and `VPMOVDB` in the AVX-512 build): the same
+/// [`quantize_i8`] per element, so the same bytes.
+#[cfg_attr(tfgrasp_arm_fpu, inline(never))]
+#[cfg_attr(not(tfgrasp_arm_fpu), inline(always))]
 pub fn quantize_row(src: &[f32], inv_scale: f32, dst: &mut [i8]) {
     let len = src.len().min(dst.len());
     #[allow(unused_mut)]
@@ -495,6 +501,130 @@ impl Numerics for Int8 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// [`quantize_row`] inlined into an AVX-512 function, as in the AVX-512
+    /// build of the forward pass.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2, AVX-512 F and AVX-512 BW.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,avx512f,avx512bw")]
+    unsafe fn quantize_row_avx512(src: &[f32], inv_scale: f32, dst: &mut [i8]) {
+        quantize_row(src, inv_scale, dst)
+    }
+
+    /// [`quantize_row`] inlined into an AVX2 function, as in the AVX2 build.
+    ///
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn quantize_row_avx2(src: &[f32], inv_scale: f32, dst: &mut [i8]) {
+        quantize_row(src, inv_scale, dst)
+    }
+
+    /// Every build of [`quantize_row`] this CPU runs (baseline, and inlined
+    /// into AVX2 and AVX-512 functions) gives [`quantize_i8`]'s bytes: on
+    /// special values (NaN, infinities, ties, huge, subnormal), a sweep of
+    /// bit patterns over the whole f32 range and random rows, at every row
+    /// length up to 100 and 16 start offsets of source and destination,
+    /// with a destination shorter than the source too.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn quantize_row_matches_quantize_i8_in_every_build() {
+        let mut values = std::vec![
+            0.0f32,
+            -0.0,
+            0.5,
+            -0.5,
+            0.499_999_97,
+            -0.499_999_97,
+            0.500_000_06,
+            -0.500_000_06,
+            126.5,
+            -126.5,
+            127.0,
+            -127.0,
+            127.499_99,
+            -127.499_99,
+            127.5,
+            -127.5,
+            128.0,
+            -128.0,
+            1e30,
+            -1e30,
+            f32::MAX,
+            f32::MIN,
+            f32::MIN_POSITIVE,
+            -f32::MIN_POSITIVE,
+            1e-45,
+            -1e-45,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -f32::NAN,
+            f32::from_bits(0x7fc0_0001),
+            f32::from_bits(0xff80_0001),
+        ];
+        // Every tie k + 0.5 and its neighbours in the int8 range and past it.
+        for k in -140..140 {
+            let t = k as f32 + 0.5;
+            values.extend([
+                t,
+                f32::from_bits(t.to_bits() - 1),
+                f32::from_bits(t.to_bits() + 1),
+            ]);
+        }
+        // A sweep of bit patterns across the whole f32 range.
+        let mut bits = 0u32;
+        while let Some(b) = bits.checked_add(65_537) {
+            values.push(f32::from_bits(b));
+            bits = b;
+        }
+        values.extend(crate::forward::test_values(4096, 7, 300.0));
+        let reference = |src: &[f32], inv: f32| -> std::vec::Vec<i8> {
+            src.iter().map(|v| quantize_i8(*v, inv)).collect()
+        };
+        let avx2 = std::is_x86_feature_detected!("avx2");
+        let avx512 = avx2
+            && std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512bw");
+        let check = |src: &[f32], inv: f32, dst_len: usize, off: usize, label: &str| {
+            let want = reference(&src[..src.len().min(dst_len)], inv);
+            type Row = fn(&[f32], f32, &mut [i8]);
+            let mut builds: std::vec::Vec<(&str, Row)> = std::vec![("baseline", quantize_row)];
+            if avx2 {
+                // SAFETY: AVX2 was detected above.
+                builds.push(("avx2", |s, i, d| unsafe { quantize_row_avx2(s, i, d) }));
+            }
+            if avx512 {
+                // SAFETY: AVX2, AVX-512 F and BW were detected above.
+                builds.push(("avx512", |s, i, d| unsafe { quantize_row_avx512(s, i, d) }));
+            }
+            for (name, f) in builds {
+                // Bytes past the row stay untouched.
+                let mut dst = std::vec![0x55i8; off + dst_len + 3];
+                f(src, inv, &mut dst[off..off + dst_len]);
+                let (head, row) = dst.split_at(off);
+                assert_eq!(&row[..want.len()], &want[..], "{name} {label} inv {inv}");
+                assert!(head.iter().all(|&b| b == 0x55), "{name} {label}");
+                assert!(
+                    row[want.len()..].iter().all(|&b| b == 0x55),
+                    "{name} {label}"
+                );
+            }
+        };
+        for inv in [1.0f32, 0.37, 3.0, 1.0 / 127.0, 1e30] {
+            check(&values, inv, values.len(), 0, "all");
+            for len in 0..=100 {
+                for off in 0..16 {
+                    let src = &values[off * 37 % 1000..][..len];
+                    check(src, inv, len, off, "row");
+                    check(src, inv, len.saturating_sub(off % 3), off, "short dst");
+                }
+            }
+        }
+    }
 
     #[test]
     fn quantize_rounds_half_away_from_zero_and_saturates() {
