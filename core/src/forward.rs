@@ -800,9 +800,18 @@ fn attention<N: Numerics, O: Observer>(
                     add_bias(out, &blk.qkv.bias[lo..lo + hd]);
                 }
                 let kt = &mut bufs.qkv[n * hd..][..n * hd];
-                for t in 0..n {
-                    for (d, &kv) in bufs.tile_out[t * hd..][..hd].iter().enumerate() {
-                        kt[d * n + t] = kv;
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: the head biases exist only in the AVX-512 float
+                // build, whose kernels require AVX-512 F.
+                let transposed = head_biases.is_some()
+                    && unsafe { x86::transpose_keys(&bufs.tile_out[..n * hd], hd, kt) };
+                #[cfg(not(target_arch = "x86_64"))]
+                let transposed = false;
+                if !transposed {
+                    for t in 0..n {
+                        for (d, &kv) in bufs.tile_out[t * hd..][..hd].iter().enumerate() {
+                            kt[d * n + t] = kv;
+                        }
                     }
                 }
                 window_head::<N>(

@@ -6,7 +6,11 @@
 //! - Scores: a query row's 49 logits live in four 16-lane registers (the last
 //!   holds key 48 and zeros), six rows per block, so the sums over the head
 //!   dimension (`0 + q0 k0 + q1 k1 + ...`, a rounded product then a rounded
-//!   sum) stay in registers.
+//!   sum) stay in registers. For heads up to 49 wide, key 48's sums are
+//!   done first for all rows at once (q transposed, lanes across rows), and
+//!   the blocks of seven rows sum keys 0..48 in three registers.
+//! - k is transposed for the scores by 16 x 16 register transposes
+//!   ([`transpose_keys`]).
 //! - Relative-position bias by a gather from the head's 169 biases with a
 //!   fixed index table, the shift mask by a lane compare, the row maximum by
 //!   a vector reduction (exact), `exp` lane-wise with [`super::exp`]'s
@@ -26,6 +30,10 @@ const V: usize = 4;
 const MAX_HEADS: usize = HEADS[STAGES - 1];
 /// Query rows per scores block (24 accumulators).
 const QK_ROWS: usize = 6;
+/// Query rows per scores block when the last key is done beforehand (21
+/// accumulators, 7 blocks).
+const LAST_ROWS: usize = 7;
+const _: () = assert!(N.is_multiple_of(LAST_ROWS));
 /// Rows per `P v` block.
 const PV_ROWS: usize = 7;
 /// The widest head the `P v` blocks hold (four registers).
@@ -78,6 +86,117 @@ fn key_mask(j: usize) -> __mmask16 {
 fn col_mask(c: usize, hd: usize) -> __mmask16 {
     let n = hd.saturating_sub(16 * c).min(16);
     ((1u32 << n) - 1) as __mmask16
+}
+
+/// The mask of the first `n` (at most 16) lanes.
+#[inline(always)]
+fn lanes(n: usize) -> __mmask16 {
+    ((1u32 << n.min(16)) - 1) as __mmask16
+}
+
+/// Transposes 16 vectors of 16 floats: lane `c` of result `g` is lane `g`
+/// of input `c` (data movement only).
+///
+/// # Safety
+/// AVX-512 F must be available.
+#[inline(always)]
+unsafe fn transpose16(r: [__m512; 16]) -> [__m512; 16] {
+    // SAFETY: register operations only; AVX-512 F is enabled by the caller.
+    unsafe {
+        let r: [__m512i; 16] = core::array::from_fn(|i| _mm512_castps_si512(r[i]));
+        // Per 128-bit lane: t[2i] = [a0 b0 a1 b1], t[2i+1] = [a2 b2 a3 b3].
+        let t: [__m512i; 16] = core::array::from_fn(|i| {
+            let (a, b) = (r[i & !1], r[i | 1]);
+            if i % 2 == 0 {
+                _mm512_unpacklo_epi32(a, b)
+            } else {
+                _mm512_unpackhi_epi32(a, b)
+            }
+        });
+        // v[4j + e]: lane L holds dword 4L + e of rows 4j..4j + 4.
+        let v: [__m512i; 16] = core::array::from_fn(|i| {
+            let (j, e) = (i / 4, i % 4);
+            let (a, b) = (t[4 * j + (e >> 1)], t[4 * j + 2 + (e >> 1)]);
+            if e % 2 == 0 {
+                _mm512_unpacklo_epi64(a, b)
+            } else {
+                _mm512_unpackhi_epi64(a, b)
+            }
+        });
+        // 4 x 4 transposes of 128-bit lanes, one per e.
+        let mut out = [_mm512_setzero_si512(); 16];
+        for e in 0..4 {
+            let (v0, v1, v2, v3) = (v[e], v[4 + e], v[8 + e], v[12 + e]);
+            let x0 = _mm512_shuffle_i32x4(v0, v1, 0b10_00_10_00);
+            let x1 = _mm512_shuffle_i32x4(v0, v1, 0b11_01_11_01);
+            let y0 = _mm512_shuffle_i32x4(v2, v3, 0b10_00_10_00);
+            let y1 = _mm512_shuffle_i32x4(v2, v3, 0b11_01_11_01);
+            out[e] = _mm512_shuffle_i32x4(x0, y0, 0b10_00_10_00);
+            out[8 + e] = _mm512_shuffle_i32x4(x0, y0, 0b11_01_11_01);
+            out[4 + e] = _mm512_shuffle_i32x4(x1, y1, 0b10_00_10_00);
+            out[12 + e] = _mm512_shuffle_i32x4(x1, y1, 0b11_01_11_01);
+        }
+        core::array::from_fn(|i| _mm512_castsi512_ps(out[i]))
+    }
+}
+
+/// `dst[c * dst_stride + r] = src[r * src_stride + c]` for `r < rows`,
+/// `c < cols`: a block transposed 16 x 16 at a time (masked loads and
+/// stores; data movement only, so every bit is kept).
+///
+/// # Safety
+/// AVX-512 F must be available; `src` valid for reads of `cols` floats at
+/// `r * src_stride` and `dst` for writes of `rows` floats at `c * dst_stride`,
+/// for each `r < rows`, `c < cols`.
+#[inline(always)]
+unsafe fn transpose(
+    src: *const f32,
+    src_stride: usize,
+    rows: usize,
+    cols: usize,
+    dst: *mut f32,
+    dst_stride: usize,
+) {
+    // SAFETY: as documented; loads and stores are masked to the block.
+    unsafe {
+        let mut r0 = 0;
+        while r0 < rows {
+            let rr = (rows - r0).min(16);
+            let mut c0 = 0;
+            while c0 < cols {
+                let cc = (cols - c0).min(16);
+                let t = transpose16(core::array::from_fn(|i| {
+                    if i < rr {
+                        _mm512_maskz_loadu_ps(lanes(cc), src.add((r0 + i) * src_stride + c0))
+                    } else {
+                        _mm512_setzero_ps()
+                    }
+                }));
+                for (j, v) in t.iter().enumerate().take(cc) {
+                    _mm512_mask_storeu_ps(dst.add((c0 + j) * dst_stride + r0), lanes(rr), *v);
+                }
+                c0 += 16;
+            }
+            r0 += 16;
+        }
+    }
+}
+
+/// A head's keys transposed for [`head`]: `kt[d * 49 + t] = k[t * hd + d]`
+/// (`k` is `49 x hd`), the stores of the portable loop as register
+/// transposes. Returns false (and does nothing) when a slice is too short.
+///
+/// # Safety
+/// AVX-512 F must be available.
+#[target_feature(enable = "avx512f")]
+pub(super) unsafe fn transpose_keys(k: &[f32], hd: usize, kt: &mut [f32]) -> bool {
+    if k.len() < N * hd || kt.len() < N * hd {
+        return false;
+    }
+    // SAFETY: `k` holds 49 rows of `hd` and `kt` `hd` rows of 49 (checked
+    // above); AVX-512 F is enabled.
+    unsafe { transpose(k.as_ptr(), hd, N, hd, kt.as_mut_ptr(), N) };
+    true
 }
 
 /// [`super::exp`] on 16 lanes: the same operations in the same order.
@@ -166,12 +285,38 @@ pub(super) unsafe fn head(
             }
             _mm512_loadu_si512(lanes.as_ptr().cast())
         });
+        // With `hd <= 49`, the last key's scores of all 49 rows first, lanes
+        // across rows (q transposed into `p`, free until the scores fill
+        // it), so that the score blocks hold keys 0..48 in three registers,
+        // not four with 15 idle lanes.
+        let mut last = [0.0f32; V * 16];
         let mut t1 = 0;
+        if hd <= N {
+            transpose(q.as_ptr(), hd, N, hd, p.as_mut_ptr(), N);
+            let mut acc = [_mm512_setzero_ps(); V];
+            let kl = kt.as_ptr().add(N - 1);
+            for d in 0..hd {
+                let k = _mm512_set1_ps(*kl.add(d * N));
+                let qr = p.as_ptr().add(d * N);
+                for (j, acc) in acc.iter_mut().enumerate() {
+                    let qd = _mm512_maskz_loadu_ps(key_mask(j), qr.add(16 * j));
+                    *acc = _mm512_add_ps(*acc, _mm512_mul_ps(qd, k));
+                }
+            }
+            for (j, acc) in acc.iter().enumerate() {
+                _mm512_storeu_ps(last.as_mut_ptr().add(16 * j), *acc);
+            }
+            while t1 < N {
+                t1 += scores::<LAST_ROWS, { V - 1 }>(
+                    q, kt, hd, bias, region, &regions, masked, p, t1, &last,
+                );
+            }
+        }
         while t1 < N {
             t1 += if N - t1 >= QK_ROWS {
-                scores::<QK_ROWS>(q, kt, hd, bias, region, &regions, masked, p, t1)
+                scores::<QK_ROWS, V>(q, kt, hd, bias, region, &regions, masked, p, t1, &last)
             } else {
-                scores::<1>(q, kt, hd, bias, region, &regions, masked, p, t1)
+                scores::<1, V>(q, kt, hd, bias, region, &regions, masked, p, t1, &last)
             };
         }
         let cols = hd.div_ceil(16);
@@ -189,12 +334,15 @@ pub(super) unsafe fn head(
 }
 
 /// Softmax rows `t1..t1 + R` into rows `t1..t1 + R` of `p`; returns `R`.
+/// The sums over the head dimension are computed here for the keys of the
+/// first `K` registers; with `K < V` the last register's (key 48, lane 0)
+/// come from `last[t]`, the same sums computed beforehand.
 ///
 /// # Safety
 /// As for [`head`], with its checks done.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-unsafe fn scores<const R: usize>(
+unsafe fn scores<const R: usize, const K: usize>(
     q: &[f32],
     kt: &[f32],
     hd: usize,
@@ -204,6 +352,7 @@ unsafe fn scores<const R: usize>(
     masked: bool,
     p: &mut [f32],
     t1: usize,
+    last: &[f32; V * 16],
 ) -> usize {
     // SAFETY: see `head`.
     unsafe {
@@ -211,13 +360,18 @@ unsafe fn scores<const R: usize>(
         let (qp, kp) = (q.as_ptr().add(t1 * hd), kt.as_ptr());
         for d in 0..hd {
             let kr = kp.add(d * N);
-            let k: [__m512; V] =
+            let k: [__m512; K] =
                 core::array::from_fn(|j| _mm512_maskz_loadu_ps(key_mask(j), kr.add(16 * j)));
             for r in 0..R {
                 let qd = _mm512_set1_ps(*qp.add(r * hd + d));
-                for j in 0..V {
+                for j in 0..K {
                     acc[r][j] = _mm512_add_ps(acc[r][j], _mm512_mul_ps(qd, k[j]));
                 }
+            }
+        }
+        if K < V {
+            for (r, acc) in acc.iter_mut().enumerate() {
+                acc[V - 1] = _mm512_set1_ps(last[t1 + r]);
             }
         }
         for (r, acc) in acc.iter_mut().enumerate() {
@@ -296,6 +450,41 @@ mod tests {
     use super::super::{pv_block, scores_block, test_values as values};
     use super::*;
 
+    /// The register transpose of the keys gives the portable loop's
+    /// stores: every head width up to 64 and past 16-lane multiples, NaN
+    /// payloads and signed zeros kept; short slices do nothing.
+    #[test]
+    fn avx512_key_transpose_matches_the_portable_loop() {
+        if !std::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let n = N;
+        for hd in 0..=70usize {
+            let mut k = values(n * hd, hd as u32 + 500, 4.0);
+            if hd > 2 {
+                k[1] = f32::from_bits(0x7fc0_4321);
+                k[2] = -0.0;
+            }
+            let mut want = std::vec![1.5f32; n * hd + 5];
+            for t in 0..n {
+                for d in 0..hd {
+                    want[d * n + t] = k[t * hd + d];
+                }
+            }
+            let mut kt = std::vec![1.5f32; n * hd + 5];
+            // SAFETY: AVX-512 F was detected above.
+            assert!(unsafe { transpose_keys(&k, hd, &mut kt[..n * hd]) });
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<std::vec::Vec<_>>();
+            assert_eq!(bits(&kt), bits(&want), "hd {hd}");
+        }
+        let k = std::vec![0.0f32; n * 8];
+        let mut kt = std::vec![0.0f32; n * 8 - 1];
+        // SAFETY: as above.
+        assert!(!unsafe { transpose_keys(&k, 8, &mut kt) });
+        // SAFETY: as above.
+        assert!(!unsafe { transpose_keys(&k[..n * 8 - 1], 8, &mut kt) });
+    }
+
     /// The AVX-512 head gives the portable loops' bits: heads of 1..=64
     /// columns, shifted windows and not, several heads' biases.
     #[test]
@@ -304,7 +493,10 @@ mod tests {
             return;
         }
         let n = N;
-        for (case, &hd) in [1usize, 7, 8, 16, 24, 31, 48, 64].iter().enumerate() {
+        for (case, &hd) in [1usize, 7, 8, 16, 24, 31, 48, 49, 50, 64]
+            .iter()
+            .enumerate()
+        {
             for heads in [1usize, 3] {
                 for shifted in [false, true] {
                     let seed = (case * 8 + heads * 2 + usize::from(shifted)) as u32;
@@ -356,6 +548,38 @@ mod tests {
                     for (i, (a, b)) in q.iter().zip(&out_ref).enumerate() {
                         assert_eq!(a.to_bits(), b.to_bits(), "hd {hd} out {i}");
                     }
+                }
+            }
+        }
+        // Too wide or too short: nothing done (NaN, infinities and zeros of
+        // both signs in the inputs go through as in the portable loops).
+        for hd in [24usize, 48] {
+            let mut q0 = values(n * hd, 77, 3.0);
+            let mut kt = values(n * hd, 78, 3.0);
+            q0[5] = f32::NAN;
+            q0[hd + 1] = -0.0;
+            kt[n - 1] = f32::INFINITY;
+            kt[3 * n - 1] = -0.0;
+            kt[2 * n + 7] = f32::from_bits(0x7fc0_1234);
+            let v = values(n * hd, 79, 2.0);
+            let bias = values(RELATIVE, 80, 1.0);
+            let region = [0u8; N];
+            let mut p_ref = std::vec![0.0f32; n * n];
+            let mut t1 = 0;
+            while t1 < n {
+                t1 += scores_block::<1>(&bias, 0, 1, hd, &region, &q0, &kt, &mut p_ref, t1);
+            }
+            let mut q = q0.clone();
+            let mut p = std::vec![0.0f32; n * n];
+            // SAFETY: AVX-512 F was detected above.
+            assert!(unsafe { head(&mut q, &kt, &v, hd, &bias, &region, false, &mut p) });
+            for t1 in 0..n {
+                for t2 in 0..n {
+                    assert_eq!(
+                        p[t1 * n + t2].to_bits(),
+                        p_ref[t2 * n + t1].to_bits(),
+                        "special hd {hd} p[{t1}][{t2}]"
+                    );
                 }
             }
         }
