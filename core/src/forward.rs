@@ -201,7 +201,7 @@ mod x86;
 /// `n` deterministic pseudo-random values in `[-amp, amp]` (xorshift from
 /// `seed`): inputs of the x86 vector paths' bit-equality tests.
 #[cfg(all(test, target_arch = "x86_64"))]
-fn test_values(n: usize, seed: u32, amp: f32) -> std::vec::Vec<f32> {
+pub(crate) fn test_values(n: usize, seed: u32, amp: f32) -> std::vec::Vec<f32> {
     let mut s = seed.wrapping_mul(0x9e37_79b9) | 1;
     (0..n)
         .map(|_| {
@@ -800,9 +800,18 @@ fn attention<N: Numerics, O: Observer>(
                     add_bias(out, &blk.qkv.bias[lo..lo + hd]);
                 }
                 let kt = &mut bufs.qkv[n * hd..][..n * hd];
-                for t in 0..n {
-                    for (d, &kv) in bufs.tile_out[t * hd..][..hd].iter().enumerate() {
-                        kt[d * n + t] = kv;
+                #[cfg(target_arch = "x86_64")]
+                // SAFETY: the head biases exist only in the AVX-512 float
+                // build, whose kernels require AVX-512 F.
+                let transposed = head_biases.is_some()
+                    && unsafe { x86::transpose_keys(&bufs.tile_out[..n * hd], hd, kt) };
+                #[cfg(not(target_arch = "x86_64"))]
+                let transposed = false;
+                if !transposed {
+                    for t in 0..n {
+                        for (d, &kv) in bufs.tile_out[t * hd..][..hd].iter().enumerate() {
+                            kt[d * n + t] = kv;
+                        }
                     }
                 }
                 window_head::<N>(
