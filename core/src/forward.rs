@@ -1755,6 +1755,26 @@ fn heads<N: Numerics, O: Observer>(
                 out,
                 false,
             );
+            if !avx512 {
+                // The portable build: a tile of pixels at a time straight to
+                // the planes, without `apply`'s copies.
+                for (t, tile) in out.chunks(TILE_ROWS * c).enumerate() {
+                    let mut v = [[0.0f32; 4]; TILE_ROWS];
+                    folded.apply_rows(tile, ctx.eps, &mut v);
+                    for (r, v) in v.iter().take(tile.len() / c).enumerate() {
+                        let p = layout.output_index(start + t * TILE_ROWS + r, q, GRID, 4);
+                        for (j, value) in v.iter().enumerate() {
+                            ctx.obs
+                                .observe(Point::Head(j as u8), p, core::slice::from_ref(value));
+                        }
+                        let a = crate::postprocess::pixel_angle(v[1], v[2]);
+                        quality[p] = MapElem::encode(v[0], map.quality);
+                        angle[p] = MapElem::encode(a, map.angle);
+                        width[p] = MapElem::encode(v[3], map.width);
+                    }
+                }
+                continue;
+            }
             let mut r0 = 0;
             while r0 < m {
                 let mut v = [[0.0f32; 4]; HEAD_PIXELS];

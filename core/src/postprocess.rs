@@ -227,6 +227,30 @@ fn blur_in_place<Q: MapElem, const L: usize>(p: &mut [Q; MAP_PIXELS], scale: f32
     if k.radius == 0 {
         return;
     }
+    if L == 1 {
+        // The one-pixel build (embedded targets): a column, then a row, in a
+        // line buffer, each pixel by `Kernel::apply` (the same operations and
+        // order as the strips below, fewer instructions than their `L = 1`
+        // form on a scalar core).
+        let mut line = [0f32; SIDE];
+        for c in 0..SIDE {
+            for (r, l) in line.iter_mut().enumerate() {
+                *l = p[r * SIDE + c].decode(scale);
+            }
+            for r in 0..SIDE {
+                p[r * SIDE + c] = Q::encode(k.apply(r, |i| line[i]), scale);
+            }
+        }
+        for row in p.chunks_exact_mut(SIDE) {
+            for (l, v) in line.iter_mut().zip(row.iter()) {
+                *l = v.decode(scale);
+            }
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = Q::encode(k.apply(c, |i| line[i]), scale);
+            }
+        }
+        return;
+    }
     let (w, radius) = (&k.w, k.radius.min(MAX_RADIUS));
     let mut strip = [[0f32; L]; SIDE];
     for c0 in (0..SIDE).step_by(L) {
@@ -442,7 +466,39 @@ fn detect_body<Q: MapElem, A: MapElem, W: MapElem, const N: usize, const L: usiz
     let mut last: Option<(f32, usize)> = None;
     while !out.is_full() {
         let mut best: Option<(f32, usize, usize)> = None;
-        for r in lo..hi {
+        // The one-pixel build (embedded targets): each pixel's tests in
+        // turn, the cheap ones first, without the lane tests' bookkeeping.
+        let (lean_rows, scan_rows) = if L == 1 {
+            (lo..hi, hi..hi)
+        } else {
+            (hi..hi, lo..hi)
+        };
+        for r in lean_rows {
+            for c in lo..hi {
+                let v = q(r, c);
+                if !above(v, params.threshold) {
+                    continue;
+                }
+                let idx = r * SIDE + c;
+                if let Some((lv, li)) = last {
+                    // Only candidates after the last accepted one in the greedy's order.
+                    if !(v < lv || (v == lv && idx > li)) {
+                        continue;
+                    }
+                }
+                // Raster order: an equal value found later never beats the best.
+                if best.is_some_and(|(bv, _, _)| !above(v, bv)) {
+                    continue;
+                }
+                let spaced = accepted
+                    .iter()
+                    .all(|&(ar, ac)| r.abs_diff(ar).max(c.abs_diff(ac)) >= md);
+                if spaced && is_3x3_max(r, c, v) && is_window_max(r, c, v) {
+                    best = Some((v, r, c));
+                }
+            }
+        }
+        for r in scan_rows {
             let row = &quality[r * SIDE..][..SIDE];
             for c0 in (lo..hi).step_by(L) {
                 // The tests below that need no neighbours, on `L` pixels at once
