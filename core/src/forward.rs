@@ -1627,6 +1627,10 @@ impl FoldedHeads {
     /// pixels' reductions overlap.
     #[inline(always)]
     fn apply_rows(&self, x: &[f32], eps: f32, out: &mut [[f32; 4]; TILE_ROWS]) {
+        #[cfg(tfgrasp_arm_fpu)]
+        if self.apply_rows_by(x, eps, out, arm::head_sums) {
+            return;
+        }
         let c = self.c.max(1);
         let n = c as f32;
         let mut mean = [0.0f32; TILE_ROWS];
@@ -1644,6 +1648,33 @@ impl FoldedHeads {
                 *o = inv_std * (dots[j] - mean * self.weight_sums[j]) + self.offsets[j];
             }
         }
+    }
+
+    /// [`Self::apply_rows`] with each pixel's mean, variance and four dot
+    /// products from `sums` (`arm::head_sums`, or its model in the tests),
+    /// one pixel after the other; false (nothing written) where `sums`
+    /// does not take rows of `c` (it takes the rows of one `c` or none).
+    #[cfg(any(test, tfgrasp_arm_fpu))]
+    #[inline(always)]
+    fn apply_rows_by(
+        &self,
+        x: &[f32],
+        eps: f32,
+        out: &mut [[f32; 4]; TILE_ROWS],
+        sums: impl Fn(&[f32], &[[f32; MAX_EMBED_DIM]; 4], f32) -> Option<(f32, f32, [f32; 4])>,
+    ) -> bool {
+        let c = self.c.max(1);
+        let n = c as f32;
+        for (x, out) in x.chunks_exact(c).zip(out) {
+            let Some((mean, var, dots)) = sums(x, &self.weights, n) else {
+                return false;
+            };
+            let inv_std = inv_sqrt(var + eps);
+            for (j, o) in out.iter_mut().enumerate() {
+                *o = inv_std * (dots[j] - mean * self.weight_sums[j]) + self.offsets[j];
+            }
+        }
+        true
     }
 
     /// `x . w_j` for the four heads, each summed as [`dot`] sums (lanes of
@@ -1835,6 +1866,84 @@ mod tests {
                     assert!(same, "{shifted} {h} {t1}");
                     assert_eq!(ma.map(f32::to_bits), mb.map(f32::to_bits));
                 }
+            }
+        }
+    }
+
+    /// A Rust model of `arm::head_sums`: its operations in its order (lane
+    /// `l` adds elements `l`, `l + 8`, ... to +0.0, then lane 0 adds the
+    /// others in order; `acc + a * b` as `VMLA.F32`, rounded twice).
+    #[allow(clippy::type_complexity)]
+    fn head_sums_model(
+        x: &[f32],
+        weights: &[[f32; MAX_EMBED_DIM]; 4],
+        n: f32,
+    ) -> Option<(f32, f32, [f32; 4])> {
+        let c = x.len();
+        if c == 0 || !c.is_multiple_of(8) || c > MAX_EMBED_DIM {
+            return None;
+        }
+        let lanes = |f: &dyn Fn(usize) -> f32| {
+            let mut acc = [0.0f32; 8];
+            for chunk in 0..c / 8 {
+                for (l, a) in acc.iter_mut().enumerate() {
+                    *a += f(chunk * 8 + l);
+                }
+            }
+            acc[1..].iter().fold(acc[0], |t, a| t + a)
+        };
+        let mean = lanes(&|i| x[i]) / n;
+        let var = lanes(&|i| (x[i] - mean) * (x[i] - mean)) / n;
+        let dots = core::array::from_fn(|j| lanes(&|i| x[i] * weights[j][i]));
+        Some((mean, var, dots))
+    }
+
+    /// The per-pixel folded heads of `arm::head_sums` (through its model)
+    /// give the phased portable loops' bits: widths of whole 8-lane chunks,
+    /// rows far from zero mean, rows of zeros of either sign; other widths
+    /// are left to the portable loops.
+    #[test]
+    fn per_pixel_heads_match_the_portable_loops() {
+        let mut seed = 0x2545_f491u32;
+        let mut next = move |amp: f32| {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            (seed as f32 / u32::MAX as f32 * 2.0 - 1.0) * amp
+        };
+        for c in [3usize, 8, 13, 16, 24, 40, 48, 96] {
+            let mut weights = [[0.0f32; MAX_EMBED_DIM]; 4];
+            for w in weights.iter_mut() {
+                for v in &mut w[..c] {
+                    *v = next(1.5);
+                }
+            }
+            let heads = FoldedHeads {
+                weights,
+                weight_sums: core::array::from_fn(|j| weights[j][..c].iter().sum()),
+                offsets: [0.1, -0.2, 0.0, 3.0],
+                c,
+            };
+            let mut x = std::vec::Vec::new();
+            for r in 0..TILE_ROWS {
+                for _ in 0..c {
+                    x.push(match r {
+                        0 => -0.0,
+                        1 => 0.0,
+                        _ => next(4.0) + r as f32 * 0.75,
+                    });
+                }
+            }
+            let mut model = [[f32::NAN; 4]; TILE_ROWS];
+            let took = heads.apply_rows_by(&x, 1e-5, &mut model, head_sums_model);
+            assert_eq!(took, c % 8 == 0, "c {c}");
+            if !took {
+                continue;
+            }
+            let mut portable = [[0.0f32; 4]; TILE_ROWS];
+            heads.apply_rows(&x, 1e-5, &mut portable);
+            for (p, (m, v)) in model.iter().zip(&portable).enumerate() {
+                assert_eq!(m.map(f32::to_bits), v.map(f32::to_bits), "c {c} pixel {p}");
             }
         }
     }

@@ -76,3 +76,161 @@ pub(super) fn normalize_row(x: &mut [f32], mean: f32, inv: f32, gain: &[f32], bi
         *v = (*v - mean) * inv * g + b;
     }
 }
+
+/// The lane sums' starting values: +0.0, as the portable sums start (one
+/// `VLDM` zeroes eight accumulators).
+static ZEROS: [f32; 8] = [0.0; 8];
+
+/// Adds the eight lane sums in s0-s7 into s0 in the order of the portable
+/// `acc.iter().sum()` (its starting value added to s0 is s0 itself: a lane
+/// sum starting at +0.0 is never -0.0).
+macro_rules! lane_total {
+    () => {
+        concat!(
+            "vadd.f32 s0, s0, s1\n",
+            "vadd.f32 s0, s0, s2\n",
+            "vadd.f32 s0, s0, s3\n",
+            "vadd.f32 s0, s0, s4\n",
+            "vadd.f32 s0, s0, s5\n",
+            "vadd.f32 s0, s0, s6\n",
+            "vadd.f32 s0, s0, s7\n",
+        )
+    };
+}
+
+/// The sums the folded heads (`FoldedHeads::apply_rows`) take of one
+/// pixel's `c`-wide row `x`, for `c` a multiple of 8 up to
+/// `MAX_EMBED_DIM`: `(mean, var, dots)` with `mean = sum(x) / n`, `var =
+/// sum((x - mean)^2) / n` and `dots[j] = x . weights[j]`, each sum in 8
+/// lanes as the portable `sum_by` and `dots` (lane `l` adds elements `l`,
+/// `l + 8`, ... starting from +0.0, then the lanes in order). Per 8
+/// elements one `VLDM` of `x` (and one of the weights) and 8 `VADD`, 8
+/// `VSUB` + 8 `VMLA.F32` or 8 `VMLA.F32` (a rounded multiply, then a
+/// rounded add: not fused, as the portable `acc += a * b`). `None` for any
+/// other `c`. Not inlined (flash).
+#[inline(never)]
+pub(super) fn head_sums(
+    x: &[f32],
+    weights: &[[f32; crate::config::MAX_EMBED_DIM]; 4],
+    n: f32,
+) -> Option<(f32, f32, [f32; 4])> {
+    let c = x.len();
+    if c == 0 || !c.is_multiple_of(8) || c > crate::config::MAX_EMBED_DIM {
+        return None;
+    }
+    let chunks = c / 8;
+    let mean: u32;
+    // SAFETY: `chunks >= 1` iterations read 8 floats each from `x`, within
+    // its `c` elements; one `VLDM` reads the 8 floats of `ZEROS`. FPU
+    // registers s0-s15 are declared clobbered (d0-d7); no stack use.
+    unsafe {
+        core::arch::asm!(
+            "vldm {z}, {{s0-s7}}",
+            "2:",
+            "vldmia {p}!, {{s8-s15}}",
+            "vadd.f32 s0, s0, s8",
+            "vadd.f32 s1, s1, s9",
+            "vadd.f32 s2, s2, s10",
+            "vadd.f32 s3, s3, s11",
+            "vadd.f32 s4, s4, s12",
+            "vadd.f32 s5, s5, s13",
+            "vadd.f32 s6, s6, s14",
+            "vadd.f32 s7, s7, s15",
+            "subs {k}, {k}, #1",
+            "bne 2b",
+            lane_total!(),
+            "vmov s1, {n}",
+            "vdiv.f32 s0, s0, s1",
+            "vmov {m}, s0",
+            z = in(reg) ZEROS.as_ptr(),
+            p = inout(reg) x.as_ptr() => _,
+            k = inout(reg) chunks => _,
+            n = in(reg) n.to_bits(),
+            m = lateout(reg) mean,
+            out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+            out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+            options(nostack, readonly),
+        );
+    }
+    let var: u32;
+    // SAFETY: as above; s16 holds the mean (d8 declared clobbered too).
+    unsafe {
+        core::arch::asm!(
+            "vmov s16, {m}",
+            "vldm {z}, {{s0-s7}}",
+            "2:",
+            "vldmia {p}!, {{s8-s15}}",
+            "vsub.f32 s8, s8, s16",
+            "vsub.f32 s9, s9, s16",
+            "vsub.f32 s10, s10, s16",
+            "vsub.f32 s11, s11, s16",
+            "vsub.f32 s12, s12, s16",
+            "vsub.f32 s13, s13, s16",
+            "vsub.f32 s14, s14, s16",
+            "vsub.f32 s15, s15, s16",
+            "vmla.f32 s0, s8, s8",
+            "vmla.f32 s1, s9, s9",
+            "vmla.f32 s2, s10, s10",
+            "vmla.f32 s3, s11, s11",
+            "vmla.f32 s4, s12, s12",
+            "vmla.f32 s5, s13, s13",
+            "vmla.f32 s6, s14, s14",
+            "vmla.f32 s7, s15, s15",
+            "subs {k}, {k}, #1",
+            "bne 2b",
+            lane_total!(),
+            "vmov s1, {n}",
+            "vdiv.f32 s0, s0, s1",
+            "vmov {v}, s0",
+            z = in(reg) ZEROS.as_ptr(),
+            p = inout(reg) x.as_ptr() => _,
+            k = inout(reg) chunks => _,
+            n = in(reg) n.to_bits(),
+            m = in(reg) mean,
+            v = lateout(reg) var,
+            out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+            out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+            out("d8") _,
+            options(nostack, readonly),
+        );
+    }
+    let mut dots = [0.0f32; 4];
+    for (d, w) in dots.iter_mut().zip(weights) {
+        let total: u32;
+        // SAFETY: `chunks >= 1` iterations read 8 floats each from `x` and
+        // from `w`, within their first `c <= MAX_EMBED_DIM` elements; one
+        // `VLDM` reads `ZEROS`. FPU registers s0-s23 are declared clobbered
+        // (d0-d11); no stack use.
+        unsafe {
+            core::arch::asm!(
+                "vldm {z}, {{s0-s7}}",
+                "2:",
+                "vldmia {p}!, {{s8-s15}}",
+                "vldmia {q}!, {{s16-s23}}",
+                "vmla.f32 s0, s8, s16",
+                "vmla.f32 s1, s9, s17",
+                "vmla.f32 s2, s10, s18",
+                "vmla.f32 s3, s11, s19",
+                "vmla.f32 s4, s12, s20",
+                "vmla.f32 s5, s13, s21",
+                "vmla.f32 s6, s14, s22",
+                "vmla.f32 s7, s15, s23",
+                "subs {k}, {k}, #1",
+                "bne 2b",
+                lane_total!(),
+                "vmov {t}, s0",
+                z = in(reg) ZEROS.as_ptr(),
+                p = inout(reg) x.as_ptr() => _,
+                q = inout(reg) w.as_ptr() => _,
+                k = inout(reg) chunks => _,
+                t = lateout(reg) total,
+                out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                out("d8") _, out("d9") _, out("d10") _, out("d11") _,
+                options(nostack, readonly),
+            );
+        }
+        *d = f32::from_bits(total);
+    }
+    Some((f32::from_bits(mean), f32::from_bits(var), dots))
+}
