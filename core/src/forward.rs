@@ -261,6 +261,10 @@ fn sum_by(len: usize, f: impl Fn(usize) -> f32) -> f32 {
 /// divisions overlap instead of each waiting on the previous row's.
 #[inline(always)]
 fn layer_norm_rows(rows: &mut [f32], dim: usize, norm: &Norm<'_>, eps: f32) {
+    #[cfg(tfgrasp_arm_fpu)]
+    if layer_norm_rows_by(rows, dim, norm, eps, arm::row_stats) {
+        return;
+    }
     let n = dim as f32;
     let dim = dim.max(1);
     for tile in rows.chunks_mut(TILE_ROWS * dim) {
@@ -274,13 +278,43 @@ fn layer_norm_rows(rows: &mut [f32], dim: usize, norm: &Norm<'_>, eps: f32) {
             *inv = inv_sqrt(var + eps);
         }
         for ((x, mean), inv) in tile.chunks_exact_mut(dim).zip(mean).zip(inv) {
-            #[cfg(tfgrasp_arm_fpu)]
-            arm::normalize_row(x, mean, inv, norm.gain, norm.bias);
-            #[cfg(not(tfgrasp_arm_fpu))]
-            for ((v, g), b) in x.iter_mut().zip(norm.gain).zip(norm.bias) {
-                *v = (*v - mean) * inv * g + b;
-            }
+            normalize_row(x, mean, inv, norm);
         }
+    }
+}
+
+/// [`layer_norm_rows`] with each row's mean and variance from `stats`
+/// (`arm::row_stats`, or its model in the tests), one row after the other:
+/// the same operations per row. False (nothing written) where `stats` does
+/// not take rows of `dim` (it takes the rows of one width or none).
+#[cfg(any(test, tfgrasp_arm_fpu))]
+#[inline(always)]
+fn layer_norm_rows_by(
+    rows: &mut [f32],
+    dim: usize,
+    norm: &Norm<'_>,
+    eps: f32,
+    stats: impl Fn(&[f32], f32) -> Option<(f32, f32)>,
+) -> bool {
+    let n = dim as f32;
+    let dim = dim.max(1);
+    for x in rows.chunks_exact_mut(dim) {
+        let Some((mean, var)) = stats(x, n) else {
+            return false;
+        };
+        normalize_row(x, mean, inv_sqrt(var + eps), norm);
+    }
+    true
+}
+
+/// A LayerNorm's last phase on one row: `(x - mean) * inv * gain + bias`.
+#[inline(always)]
+fn normalize_row(x: &mut [f32], mean: f32, inv: f32, norm: &Norm<'_>) {
+    #[cfg(tfgrasp_arm_fpu)]
+    arm::normalize_row(x, mean, inv, norm.gain, norm.bias);
+    #[cfg(not(tfgrasp_arm_fpu))]
+    for ((v, g), b) in x.iter_mut().zip(norm.gain).zip(norm.bias) {
+        *v = (*v - mean) * inv * g + b;
     }
 }
 
@@ -1879,23 +1913,81 @@ mod tests {
         weights: &[[f32; MAX_EMBED_DIM]; 4],
         n: f32,
     ) -> Option<(f32, f32, [f32; 4])> {
-        let c = x.len();
-        if c == 0 || !c.is_multiple_of(8) || c > MAX_EMBED_DIM {
+        if x.len() > MAX_EMBED_DIM {
             return None;
         }
-        let lanes = |f: &dyn Fn(usize) -> f32| {
-            let mut acc = [0.0f32; 8];
-            for chunk in 0..c / 8 {
-                for (l, a) in acc.iter_mut().enumerate() {
-                    *a += f(chunk * 8 + l);
+        let (mean, var) = row_stats_model(x, n)?;
+        let dots = core::array::from_fn(|j| lane_sum_model(x.len(), &|i| x[i] * weights[j][i]));
+        Some((mean, var, dots))
+    }
+
+    /// The assembly's 8-lane sum of `f(0..c)`: lane `l` adds `f(l)`,
+    /// `f(l + 8)`, ... to +0.0, then lane 0 adds the others in order.
+    fn lane_sum_model(c: usize, f: &dyn Fn(usize) -> f32) -> f32 {
+        let mut acc = [0.0f32; 8];
+        for chunk in 0..c / 8 {
+            for (l, a) in acc.iter_mut().enumerate() {
+                *a += f(chunk * 8 + l);
+            }
+        }
+        acc[1..].iter().fold(acc[0], |t, a| t + a)
+    }
+
+    /// A Rust model of `arm::row_stats`: its operations in its order.
+    fn row_stats_model(x: &[f32], n: f32) -> Option<(f32, f32)> {
+        let c = x.len();
+        if c == 0 || !c.is_multiple_of(8) {
+            return None;
+        }
+        let mean = lane_sum_model(c, &|i| x[i]) / n;
+        let var = lane_sum_model(c, &|i| (x[i] - mean) * (x[i] - mean)) / n;
+        Some((mean, var))
+    }
+
+    /// The row-by-row LayerNorm with `arm::row_stats` (through its model)
+    /// gives the phased portable loops' bits: the network's widths (8 to
+    /// 384, one tile and more), rows of zeros of either sign, rows far from
+    /// zero mean; other widths are left to the portable loops.
+    #[test]
+    fn row_stats_layer_norm_matches_the_portable_loops() {
+        let mut seed = 0x9e37_79b9u32;
+        let mut next = move |amp: f32| {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            (seed as f32 / u32::MAX as f32 * 2.0 - 1.0) * amp
+        };
+        for dim in [5usize, 8, 24, 44, 48, 96, 192, 384] {
+            let gain: std::vec::Vec<f32> = (0..dim).map(|_| 1.0 + next(0.5)).collect();
+            let bias: std::vec::Vec<f32> = (0..dim).map(|_| next(0.3)).collect();
+            let norm = Norm {
+                gain: &gain,
+                bias: &bias,
+            };
+            let mut rows = std::vec::Vec::new();
+            for r in 0..TILE_ROWS + 3 {
+                for _ in 0..dim {
+                    rows.push(match r {
+                        0 => -0.0,
+                        1 => 0.0,
+                        _ => next(3.0) + r as f32 * 0.5,
+                    });
                 }
             }
-            acc[1..].iter().fold(acc[0], |t, a| t + a)
-        };
-        let mean = lanes(&|i| x[i]) / n;
-        let var = lanes(&|i| (x[i] - mean) * (x[i] - mean)) / n;
-        let dots = core::array::from_fn(|j| lanes(&|i| x[i] * weights[j][i]));
-        Some((mean, var, dots))
+            let mut by = rows.clone();
+            let took = layer_norm_rows_by(&mut by, dim, &norm, 1e-5, row_stats_model);
+            assert_eq!(took, dim.is_multiple_of(8), "dim {dim}");
+            if !took {
+                assert_eq!(by, rows, "dim {dim}: nothing written");
+                continue;
+            }
+            layer_norm_rows(&mut rows, dim, &norm, 1e-5);
+            let same = by
+                .iter()
+                .zip(&rows)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(same, "dim {dim}");
+        }
     }
 
     /// The per-pixel folded heads of `arm::head_sums` (through its model)

@@ -98,24 +98,24 @@ macro_rules! lane_total {
     };
 }
 
-/// The sums the folded heads (`FoldedHeads::apply_rows`) take of one
-/// pixel's `c`-wide row `x`, for `c` a multiple of 8 up to
-/// `MAX_EMBED_DIM`: `(mean, var, dots)` with `mean = sum(x) / n`, `var =
-/// sum((x - mean)^2) / n` and `dots[j] = x . weights[j]`, each sum in 8
-/// lanes as the portable `sum_by` and `dots` (lane `l` adds elements `l`,
-/// `l + 8`, ... starting from +0.0, then the lanes in order). Per 8
-/// elements one `VLDM` of `x` (and one of the weights) and 8 `VADD`, 8
-/// `VSUB` + 8 `VMLA.F32` or 8 `VMLA.F32` (a rounded multiply, then a
-/// rounded add: not fused, as the portable `acc += a * b`). `None` for any
-/// other `c`. Not inlined (flash).
+/// A row's mean and (biased) variance as the LayerNorms and the folded heads
+/// take them, for a row `x` of a whole number of 8-element chunks: `mean =
+/// sum(x) / n`, `var = sum((x - mean)^2) / n`, each sum in 8 lanes as the
+/// portable `sum_by` (lane `l` adds elements `l`, `l + 8`, ... to +0.0,
+/// then the lanes in order). Per 8 elements one `VLDM` and 8 `VADD`, or 8
+/// `VSUB` and 8 `VMLA.F32` (a rounded multiply, then a rounded add: not
+/// fused, as the portable `acc += d * d`); `VDIV` by `n`. `None` for an
+/// empty row or a partial chunk. Not inlined (flash).
 #[inline(never)]
-pub(super) fn head_sums(
-    x: &[f32],
-    weights: &[[f32; crate::config::MAX_EMBED_DIM]; 4],
-    n: f32,
-) -> Option<(f32, f32, [f32; 4])> {
+pub(super) fn row_stats(x: &[f32], n: f32) -> Option<(f32, f32)> {
+    stats(x, n)
+}
+
+/// [`row_stats`], inlined (into it and [`head_sums`]).
+#[inline(always)]
+fn stats(x: &[f32], n: f32) -> Option<(f32, f32)> {
     let c = x.len();
-    if c == 0 || !c.is_multiple_of(8) || c > crate::config::MAX_EMBED_DIM {
+    if c == 0 || !c.is_multiple_of(8) {
         return None;
     }
     let chunks = c / 8;
@@ -194,6 +194,21 @@ pub(super) fn head_sums(
             options(nostack, readonly),
         );
     }
+    Some((f32::from_bits(mean), f32::from_bits(var)))
+}
+
+/// `dots[j] = x . weights[j]` for the folded heads (`FoldedHeads::dots`),
+/// for a row `x` of a whole number of 8-element chunks up to
+/// `MAX_EMBED_DIM`: each sum in 8 lanes from +0.0, then the lanes in order,
+/// per 8 elements one `VLDM` each of `x` and the weights and 8 `VMLA.F32`.
+/// `None` for any other width.
+#[inline(always)]
+fn head_dots(x: &[f32], weights: &[[f32; crate::config::MAX_EMBED_DIM]; 4]) -> Option<[f32; 4]> {
+    let c = x.len();
+    if c == 0 || !c.is_multiple_of(8) || c > crate::config::MAX_EMBED_DIM {
+        return None;
+    }
+    let chunks = c / 8;
     let mut dots = [0.0f32; 4];
     for (d, w) in dots.iter_mut().zip(weights) {
         let total: u32;
@@ -232,5 +247,18 @@ pub(super) fn head_sums(
         }
         *d = f32::from_bits(total);
     }
-    Some((f32::from_bits(mean), f32::from_bits(var), dots))
+    Some(dots)
+}
+
+/// [`row_stats`] and [`head_dots`] of one pixel's row of the folded heads:
+/// `(mean, var, dots)`, `None` where either is. Not inlined (flash).
+#[inline(never)]
+pub(super) fn head_sums(
+    x: &[f32],
+    weights: &[[f32; crate::config::MAX_EMBED_DIM]; 4],
+    n: f32,
+) -> Option<(f32, f32, [f32; 4])> {
+    let dots = head_dots(x, weights)?;
+    let (mean, var) = stats(x, n)?;
+    Some((mean, var, dots))
 }
