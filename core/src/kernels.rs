@@ -614,6 +614,11 @@ mod x86 {
     }
 }
 
+/// The 16 x 16 dword transpose of the VNNI kernel's weight packing, shared
+/// with the AVX-512 window attention's key transpose.
+#[cfg(target_arch = "x86_64")]
+pub(crate) use x86_vnni::transpose16;
+
 #[cfg(target_arch = "x86_64")]
 mod x86_vnni {
     //! AVX-512 VNNI int8 kernel in outer-product form. For each panel of 16
@@ -661,10 +666,13 @@ mod x86_vnni {
     }
 
     /// Transposes 16 vectors of 16 dwords: lane `c` of result `g` is lane `g`
-    /// of input `c`.
+    /// of input `c` (data movement only).
+    ///
+    /// # Safety
+    /// AVX-512 F must be available.
     #[inline(always)]
-    fn transpose16(r: [__m512i; 16]) -> [__m512i; 16] {
-        // SAFETY: only called from functions compiled with AVX-512 F enabled.
+    pub(crate) unsafe fn transpose16(r: [__m512i; 16]) -> [__m512i; 16] {
+        // SAFETY: register operations only; AVX-512 F is enabled by the caller.
         unsafe {
             // Per 128-bit lane: t[2i] = [a0 b0 a1 b1], t[2i+1] = [a2 b2 a3 b3].
             let t: [__m512i; 16] = core::array::from_fn(|i| {

@@ -523,6 +523,44 @@ mod tests {
         quantize_row(src, inv_scale, dst)
     }
 
+    /// Values where int8 rounding can go wrong: zeros, ties and their
+    /// neighbours, the clamp's edges, huge and subnormal values, infinities
+    /// and NaNs with payloads.
+    const SPECIAL: [f32; 32] = [
+        0.0f32,
+        -0.0,
+        0.5,
+        -0.5,
+        0.499_999_97,
+        -0.499_999_97,
+        0.500_000_06,
+        -0.500_000_06,
+        126.5,
+        -126.5,
+        127.0,
+        -127.0,
+        127.499_99,
+        -127.499_99,
+        127.5,
+        -127.5,
+        128.0,
+        -128.0,
+        1e30,
+        -1e30,
+        f32::MAX,
+        f32::MIN,
+        f32::MIN_POSITIVE,
+        -f32::MIN_POSITIVE,
+        1e-45,
+        -1e-45,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        f32::NAN,
+        -f32::NAN,
+        f32::from_bits(0x7fc0_0001),
+        f32::from_bits(0xff80_0001),
+    ];
+
     /// Every build of [`quantize_row`] this CPU runs (baseline, and inlined
     /// into AVX2 and AVX-512 functions) gives [`quantize_i8`]'s bytes: on
     /// special values (NaN, infinities, ties, huge, subnormal), a sweep of
@@ -532,40 +570,7 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn quantize_row_matches_quantize_i8_in_every_build() {
-        let mut values = std::vec![
-            0.0f32,
-            -0.0,
-            0.5,
-            -0.5,
-            0.499_999_97,
-            -0.499_999_97,
-            0.500_000_06,
-            -0.500_000_06,
-            126.5,
-            -126.5,
-            127.0,
-            -127.0,
-            127.499_99,
-            -127.499_99,
-            127.5,
-            -127.5,
-            128.0,
-            -128.0,
-            1e30,
-            -1e30,
-            f32::MAX,
-            f32::MIN,
-            f32::MIN_POSITIVE,
-            -f32::MIN_POSITIVE,
-            1e-45,
-            -1e-45,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            f32::NAN,
-            -f32::NAN,
-            f32::from_bits(0x7fc0_0001),
-            f32::from_bits(0xff80_0001),
-        ];
+        let mut values = SPECIAL.to_vec();
         // Every tie k + 0.5 and its neighbours in the int8 range and past it.
         for k in -140..140 {
             let t = k as f32 + 0.5;
@@ -661,33 +666,7 @@ mod tests {
 
     #[test]
     fn branch_free_quantize_matches() {
-        let special = [
-            0.0f32,
-            -0.0,
-            0.5,
-            -0.5,
-            0.499_999_97,
-            -0.499_999_97,
-            126.5,
-            -126.5,
-            127.0,
-            -127.0,
-            127.5,
-            -127.5,
-            128.0,
-            -128.0,
-            1e30,
-            -1e30,
-            f32::MIN_POSITIVE,
-            -f32::MIN_POSITIVE,
-            1e-45,
-            -1e-45,
-            f32::INFINITY,
-            f32::NEG_INFINITY,
-            f32::NAN,
-            -f32::NAN,
-        ];
-        for v in special {
+        for v in SPECIAL {
             for inv in [1.0f32, 0.37, 3.0] {
                 assert_eq!(
                     quantize_i8_branch_free(v, inv),

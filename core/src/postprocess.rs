@@ -461,6 +461,19 @@ fn detect_body<Q: MapElem, A: MapElem, W: MapElem, const N: usize, const L: usiz
         (r0..=r1).all(|rr| (c0..=c1).all(|cc| !above(q(rr, cc), v)))
     };
 
+    // The tests that need no neighbours: above the threshold, after the last
+    // accepted peak (raster index `idx`) in the greedy's order, and above the
+    // best so far (raster order: an equal value found later never beats it).
+    let may_beat = |v: f32,
+                    idx: usize,
+                    last: Option<(f32, usize)>,
+                    best: Option<(f32, usize, usize)>|
+     -> bool {
+        above(v, params.threshold)
+            && last.is_none_or(|(lv, li)| v < lv || (v == lv && idx > li))
+            && best.is_none_or(|(bv, _, _)| above(v, bv))
+    };
+
     let mut accepted: heapless::Vec<(usize, usize), N> = heapless::Vec::new();
     // (quality, raster index) of the last accepted peak.
     let mut last: Option<(f32, usize)> = None;
@@ -476,18 +489,7 @@ fn detect_body<Q: MapElem, A: MapElem, W: MapElem, const N: usize, const L: usiz
         for r in lean_rows {
             for c in lo..hi {
                 let v = q(r, c);
-                if !above(v, params.threshold) {
-                    continue;
-                }
-                let idx = r * SIDE + c;
-                if let Some((lv, li)) = last {
-                    // Only candidates after the last accepted one in the greedy's order.
-                    if !(v < lv || (v == lv && idx > li)) {
-                        continue;
-                    }
-                }
-                // Raster order: an equal value found later never beats the best.
-                if best.is_some_and(|(bv, _, _)| !above(v, bv)) {
+                if !may_beat(v, r * SIDE + c, last, best) {
                     continue;
                 }
                 let spaced = accepted
@@ -519,18 +521,7 @@ fn detect_body<Q: MapElem, A: MapElem, W: MapElem, const N: usize, const L: usiz
                 }
                 for c in c0..(c0 + L).min(hi) {
                     let v = q(r, c);
-                    if !above(v, params.threshold) {
-                        continue;
-                    }
-                    let idx = r * SIDE + c;
-                    if let Some((lv, li)) = last {
-                        // Only candidates after the last accepted one in the greedy's order.
-                        if !(v < lv || (v == lv && idx > li)) {
-                            continue;
-                        }
-                    }
-                    // Raster order: an equal value found later never beats the best.
-                    if best.is_some_and(|(bv, _, _)| !above(v, bv)) {
+                    if !may_beat(v, r * SIDE + c, last, best) {
                         continue;
                     }
                     let spaced = || {

@@ -103,40 +103,8 @@ fn lanes(n: usize) -> __mmask16 {
 unsafe fn transpose16(r: [__m512; 16]) -> [__m512; 16] {
     // SAFETY: register operations only; AVX-512 F is enabled by the caller.
     unsafe {
-        let r: [__m512i; 16] = core::array::from_fn(|i| _mm512_castps_si512(r[i]));
-        // Per 128-bit lane: t[2i] = [a0 b0 a1 b1], t[2i+1] = [a2 b2 a3 b3].
-        let t: [__m512i; 16] = core::array::from_fn(|i| {
-            let (a, b) = (r[i & !1], r[i | 1]);
-            if i % 2 == 0 {
-                _mm512_unpacklo_epi32(a, b)
-            } else {
-                _mm512_unpackhi_epi32(a, b)
-            }
-        });
-        // v[4j + e]: lane L holds dword 4L + e of rows 4j..4j + 4.
-        let v: [__m512i; 16] = core::array::from_fn(|i| {
-            let (j, e) = (i / 4, i % 4);
-            let (a, b) = (t[4 * j + (e >> 1)], t[4 * j + 2 + (e >> 1)]);
-            if e % 2 == 0 {
-                _mm512_unpacklo_epi64(a, b)
-            } else {
-                _mm512_unpackhi_epi64(a, b)
-            }
-        });
-        // 4 x 4 transposes of 128-bit lanes, one per e.
-        let mut out = [_mm512_setzero_si512(); 16];
-        for e in 0..4 {
-            let (v0, v1, v2, v3) = (v[e], v[4 + e], v[8 + e], v[12 + e]);
-            let x0 = _mm512_shuffle_i32x4(v0, v1, 0b10_00_10_00);
-            let x1 = _mm512_shuffle_i32x4(v0, v1, 0b11_01_11_01);
-            let y0 = _mm512_shuffle_i32x4(v2, v3, 0b10_00_10_00);
-            let y1 = _mm512_shuffle_i32x4(v2, v3, 0b11_01_11_01);
-            out[e] = _mm512_shuffle_i32x4(x0, y0, 0b10_00_10_00);
-            out[8 + e] = _mm512_shuffle_i32x4(x0, y0, 0b11_01_11_01);
-            out[4 + e] = _mm512_shuffle_i32x4(x1, y1, 0b10_00_10_00);
-            out[12 + e] = _mm512_shuffle_i32x4(x1, y1, 0b11_01_11_01);
-        }
-        core::array::from_fn(|i| _mm512_castsi512_ps(out[i]))
+        let t = crate::kernels::transpose16(core::array::from_fn(|i| _mm512_castps_si512(r[i])));
+        core::array::from_fn(|i| _mm512_castsi512_ps(t[i]))
     }
 }
 
