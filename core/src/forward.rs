@@ -198,19 +198,24 @@ struct LayerBufs<'b, N: Numerics> {
 #[cfg(target_arch = "x86_64")]
 mod x86;
 
-/// `n` deterministic pseudo-random values in `[-amp, amp]` (xorshift from
-/// `seed`): inputs of the x86 vector paths' bit-equality tests.
+/// A deterministic pseudo-random generator of test inputs (xorshift from
+/// `seed`, which must not be 0): each call gives a value in `[-amp, amp]`.
+#[cfg(test)]
+pub(crate) fn test_rng(mut seed: u32) -> impl FnMut(f32) -> f32 {
+    move |amp| {
+        seed ^= seed << 13;
+        seed ^= seed >> 17;
+        seed ^= seed << 5;
+        (seed as f32 / u32::MAX as f32 * 2.0 - 1.0) * amp
+    }
+}
+
+/// `n` values of [`test_rng`] in `[-amp, amp]`: inputs of the x86 vector
+/// paths' bit-equality tests.
 #[cfg(all(test, target_arch = "x86_64"))]
 pub(crate) fn test_values(n: usize, seed: u32, amp: f32) -> std::vec::Vec<f32> {
-    let mut s = seed.wrapping_mul(0x9e37_79b9) | 1;
-    (0..n)
-        .map(|_| {
-            s ^= s << 13;
-            s ^= s >> 17;
-            s ^= s << 5;
-            (s as f32 / u32::MAX as f32 * 2.0 - 1.0) * amp
-        })
-        .collect()
+    let mut next = test_rng(seed.wrapping_mul(0x9e37_79b9) | 1);
+    (0..n).map(|_| next(amp)).collect()
 }
 
 #[cfg(tfgrasp_arm_fpu)]
@@ -1959,13 +1964,7 @@ mod tests {
     /// zero mean; other widths are left to the portable loops.
     #[test]
     fn row_stats_layer_norm_matches_the_portable_loops() {
-        let mut seed = 0x9e37_79b9u32;
-        let mut next = move |amp: f32| {
-            seed ^= seed << 13;
-            seed ^= seed >> 17;
-            seed ^= seed << 5;
-            (seed as f32 / u32::MAX as f32 * 2.0 - 1.0) * amp
-        };
+        let mut next = test_rng(0x9e37_79b9);
         for dim in [5usize, 8, 24, 44, 48, 96, 192, 384] {
             let gain: std::vec::Vec<f32> = (0..dim).map(|_| 1.0 + next(0.5)).collect();
             let bias: std::vec::Vec<f32> = (0..dim).map(|_| next(0.3)).collect();
@@ -2005,13 +2004,7 @@ mod tests {
     /// are left to the portable loops.
     #[test]
     fn per_pixel_heads_match_the_portable_loops() {
-        let mut seed = 0x2545_f491u32;
-        let mut next = move |amp: f32| {
-            seed ^= seed << 13;
-            seed ^= seed >> 17;
-            seed ^= seed << 5;
-            (seed as f32 / u32::MAX as f32 * 2.0 - 1.0) * amp
-        };
+        let mut next = test_rng(0x2545_f491);
         for c in [3usize, 8, 13, 16, 24, 40, 48, 96] {
             let mut weights = [[0.0f32; MAX_EMBED_DIM]; 4];
             for w in weights.iter_mut() {
