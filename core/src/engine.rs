@@ -246,7 +246,7 @@ impl<'m, 'a> Engine<'m, 'a> {
     pub fn set_input_observed(
         &mut self,
         input: &[f32],
-        obs: &mut impl Observer,
+        obs: &mut dyn Observer,
     ) -> Result<(), EngineError> {
         let expected = self.model.config().input_channels() * MAP_PIXELS;
         if input.len() != expected {
@@ -314,7 +314,7 @@ impl<'m, 'a> Engine<'m, 'a> {
         Ok(())
     }
 
-    fn store_channel(&mut self, ch: usize, plane: &[f32], obs: &mut impl Observer) {
+    fn store_channel(&mut self, ch: usize, plane: &[f32], obs: &mut dyn Observer) {
         let scale = self.scales();
         let [input] = carve(self.arena, [self.plan.input]);
         match self.model.weights {
@@ -332,29 +332,19 @@ impl<'m, 'a> Engine<'m, 'a> {
     }
 
     /// As [`Engine::infer`], reporting every activation point to `obs`.
-    pub fn infer_observed<O: Observer>(&mut self, obs: &mut O) -> Result<(), EngineError> {
+    pub fn infer_observed(&mut self, obs: &mut dyn Observer) -> Result<(), EngineError> {
         if self.channels_ready != self.all_channels() {
             return Err(EngineError::InputIncomplete);
         }
         let cfg = *self.model.config();
-        let mut ctx = Ctx {
-            kernels: &self.kernels,
-            scales: Scales(self.model.activation_scales()),
-            eps: cfg.layernorm_eps,
-            obs,
-        };
+        let scales = Scales(self.model.activation_scales());
+        let mut ctx = Ctx::new(&self.kernels, scales, cfg.layernorm_eps, obs);
         match &self.model.weights {
             #[cfg(feature = "float")]
-            Weights::F32(net) => {
-                forward::run::<F32, O>(net, &cfg, &self.plan, self.arena, &mut ctx)
-            }
+            Weights::F32(net) => forward::run::<F32>(net, &cfg, &self.plan, self.arena, &mut ctx),
             #[cfg(feature = "float")]
-            Weights::F16(net) => {
-                forward::run::<F16, O>(net, &cfg, &self.plan, self.arena, &mut ctx)
-            }
-            Weights::Int8(net) => {
-                forward::run::<Int8, O>(net, &cfg, &self.plan, self.arena, &mut ctx)
-            }
+            Weights::F16(net) => forward::run::<F16>(net, &cfg, &self.plan, self.arena, &mut ctx),
+            Weights::Int8(net) => forward::run::<Int8>(net, &cfg, &self.plan, self.arena, &mut ctx),
         }
         self.output_ready = true;
         Ok(())
@@ -417,7 +407,7 @@ fn store_planes<N: Numerics>(
     first: usize,
     planes: &[f32],
     scales: Scales<'_>,
-    obs: &mut impl Observer,
+    obs: &mut dyn Observer,
 ) {
     let inv = 1.0 / scales.0.get(Point::Input.index()).copied().unwrap_or(1.0);
     let start = first * MAP_PIXELS;

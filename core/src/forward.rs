@@ -45,11 +45,44 @@ impl Scales<'_> {
 }
 
 /// What every layer needs besides its weights and buffers.
-pub(crate) struct Ctx<'c, O> {
+pub(crate) struct Ctx<'c> {
     pub kernels: &'c Kernels,
     pub scales: Scales<'c>,
     pub eps: f32,
-    pub obs: &'c mut O,
+    obs: &'c mut dyn Observer,
+    observes: bool,
+}
+
+impl<'c> Ctx<'c> {
+    pub fn new(
+        kernels: &'c Kernels,
+        scales: Scales<'c>,
+        eps: f32,
+        obs: &'c mut dyn Observer,
+    ) -> Self {
+        let observes = obs.observes_values();
+        Self {
+            kernels,
+            scales,
+            eps,
+            obs,
+            observes,
+        }
+    }
+
+    /// Reports `values` of `point` at `index` to the observer, if it observes values.
+    #[inline(always)]
+    fn observe(&mut self, point: Point, index: usize, values: &[f32]) {
+        if self.observes {
+            self.obs.observe(point, index, values);
+        }
+    }
+
+    /// Tells the observer that `phase` is complete.
+    #[inline(always)]
+    fn stage_done(&mut self, phase: Phase) {
+        self.obs.stage_done(phase);
+    }
 }
 
 /// Splits `arena` into the given regions, which must be disjoint (in any
@@ -774,8 +807,8 @@ fn pv_block<const R: usize, const L: usize>(
 
 /// The attention half of a Swin block, one window at a time, in place on `x`.
 #[inline(always)]
-fn attention<N: Numerics, O: Observer>(
-    ctx: &mut Ctx<'_, O>,
+fn attention<N: Numerics>(
+    ctx: &mut Ctx<'_>,
     blk: &Block<'_, N::Weight>,
     pt: impl Fn(BlockSite) -> Point,
     shifted: bool,
@@ -807,7 +840,7 @@ fn attention<N: Numerics, O: Observer>(
                 }
                 layer_norm_rows(rows, dim, &blk.norm1, ctx.eps);
                 for (r, row) in rows.chunks_exact(dim).enumerate() {
-                    ctx.obs.observe(pt(BlockSite::Norm1), token[start + r], row);
+                    ctx.observe(pt(BlockSite::Norm1), token[start + r], row);
                 }
                 kernel_rows_scaled::<N>(
                     rows,
@@ -869,13 +902,13 @@ fn attention<N: Numerics, O: Observer>(
             }
             // The attention output exists only as kernel input; rebuild f32
             // rows for observers that look at it.
-            if O::OBSERVES_VALUES {
+            if ctx.observes {
                 for t in 0..n {
                     let row = &mut bufs.row[..dim];
                     for (r, k) in row.iter_mut().zip(&bufs.window_out[t * dim..][..dim]) {
                         *r = N::from_kernel(*k, s_att);
                     }
-                    ctx.obs.observe(pt(BlockSite::Attention), token[t], row);
+                    ctx.observe(pt(BlockSite::Attention), token[t], row);
                 }
             }
             let mut start = 0;
@@ -894,8 +927,7 @@ fn attention<N: Numerics, O: Observer>(
                 );
                 x.add_residual(|r| token[start + r], out, blk.proj.bias);
                 for (r, row) in out.chunks_exact(dim).enumerate() {
-                    ctx.obs
-                        .observe(pt(BlockSite::Residual), token[start + r], row);
+                    ctx.observe(pt(BlockSite::Residual), token[start + r], row);
                 }
                 x.store_rows(|r| token[start + r], out, dim);
                 start += m;
@@ -972,8 +1004,8 @@ fn tile_out_as_kernel_in<N: Numerics>(tile_out: &mut [f32]) -> &mut [N::KernelIn
 /// `qkv` and the hidden layer's kernel input in `tile_out`. Rows are
 /// independent, so every block width gives the same bits.
 #[inline(always)]
-fn mlp<N: Numerics, O: Observer>(
-    ctx: &mut Ctx<'_, O>,
+fn mlp<N: Numerics>(
+    ctx: &mut Ctx<'_>,
     blk: &Block<'_, N::Weight>,
     pt: impl Fn(BlockSite) -> Point,
     x: &mut Tokens<'_, N>,
@@ -1000,7 +1032,7 @@ fn mlp<N: Numerics, O: Observer>(
         }
         layer_norm_rows(rows, dim, &blk.norm2, ctx.eps);
         for (r, row) in rows.chunks_exact(dim).enumerate() {
-            ctx.obs.observe(pt(BlockSite::Norm2), start + r, row);
+            ctx.observe(pt(BlockSite::Norm2), start + r, row);
         }
         kernel_rows_scaled::<N>(
             rows,
@@ -1026,7 +1058,7 @@ fn mlp<N: Numerics, O: Observer>(
             for (v, b) in hr.iter_mut().zip(blk.fc1.bias) {
                 *v = (*v + b).max(0.0);
             }
-            ctx.obs.observe(pt(BlockSite::Hidden), start + r, hr);
+            ctx.observe(pt(BlockSite::Hidden), start + r, hr);
         }
         // The f32 hidden layer becomes kernel input, then its buffer takes the output.
         let (h, h_in): (&mut [f32], &mut [N::KernelIn]) = if wide {
@@ -1051,7 +1083,7 @@ fn mlp<N: Numerics, O: Observer>(
         );
         x.add_residual(|r| start + r, out, blk.fc2.bias);
         for (r, row) in out.chunks_exact(dim).enumerate() {
-            ctx.obs.observe(pt(BlockSite::Output), start + r, row);
+            ctx.observe(pt(BlockSite::Output), start + r, row);
         }
         x.store_rows(|r| start + r, out, dim);
         start += m;
@@ -1060,8 +1092,8 @@ fn mlp<N: Numerics, O: Observer>(
 
 /// One Swin block in place on `x`: shifted (odd blocks) when the grid has more than one window.
 #[inline(always)]
-fn swin_block<N: Numerics, O: Observer>(
-    ctx: &mut Ctx<'_, O>,
+fn swin_block<N: Numerics>(
+    ctx: &mut Ctx<'_>,
     blk: &Block<'_, N::Weight>,
     stage: Stage,
     block: u8,
@@ -1081,8 +1113,8 @@ fn swin_block<N: Numerics, O: Observer>(
 /// `qkv` and the kernel input in `tile_out`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn merge<N: Numerics, O: Observer>(
-    ctx: &mut Ctx<'_, O>,
+fn merge<N: Numerics>(
+    ctx: &mut Ctx<'_>,
     mg: &Merge<'_, N::Weight>,
     s: u8,
     x: &Tokens<'_, N>,
@@ -1127,7 +1159,7 @@ fn merge<N: Numerics, O: Observer>(
         }
         layer_norm_rows(rows, k, &mg.norm, ctx.eps);
         for (r, row) in rows.chunks_exact(k).enumerate() {
-            ctx.obs.observe(Point::MergeNorm(s), start + r, row);
+            ctx.observe(Point::MergeNorm(s), start + r, row);
         }
         kernel_rows_scaled::<N>(rows, k, a, &mut row_scales[..m]);
         let out = &mut rows[..m * n];
@@ -1141,7 +1173,7 @@ fn merge<N: Numerics, O: Observer>(
             false,
         );
         for (r, row) in out.chunks_exact(n).enumerate() {
-            ctx.obs.observe(Point::Downsample(s), start + r, row);
+            ctx.observe(Point::Downsample(s), start + r, row);
         }
         dst.store_rows(|r| start + r, out, n);
         start += m;
@@ -1155,8 +1187,8 @@ fn merge<N: Numerics, O: Observer>(
 /// `tile_out` and the output in `qkv`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn expand<N: Numerics, O: Observer>(
-    ctx: &mut Ctx<'_, O>,
+fn expand<N: Numerics>(
+    ctx: &mut Ctx<'_>,
     ex: &Expand<'_, N::Weight>,
     i: u8,
     x: &mut Tokens<'_, N>,
@@ -1196,7 +1228,7 @@ fn expand<N: Numerics, O: Observer>(
         // Each output row holds its token's 4 new tokens, in order.
         layer_norm_rows(out, half, &ex.norm, ctx.eps);
         for (q, row) in out.chunks_exact(half).enumerate() {
-            ctx.obs.observe(Point::Expand(i), dst(start, q), row);
+            ctx.observe(Point::Expand(i), dst(start, q), row);
         }
         x.store_rows(|q| dst(start, q), out, half);
         end = start;
@@ -1207,8 +1239,8 @@ fn expand<N: Numerics, O: Observer>(
 /// as two products (each operand at its own scales) into one accumulator.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn concat<N: Numerics, O: Observer>(
-    ctx: &mut Ctx<'_, O>,
+fn concat<N: Numerics>(
+    ctx: &mut Ctx<'_>,
     lin: &Linear<'_, N::Weight>,
     i: u8,
     x: &mut Tokens<'_, N>,
@@ -1240,7 +1272,7 @@ fn concat<N: Numerics, O: Observer>(
         }
         add_bias(out, lin.bias);
         for (r, row) in out.chunks_exact(dim).enumerate() {
-            ctx.obs.observe(Point::ConcatLinear(i), start + r, row);
+            ctx.observe(Point::ConcatLinear(i), start + r, row);
         }
         x.store_rows(|r| start + r, out, dim);
         start += m;
@@ -1249,8 +1281,8 @@ fn concat<N: Numerics, O: Observer>(
 
 /// A LayerNorm over every token of `x`, in place.
 #[inline(always)]
-fn norm_tokens<N: Numerics, O: Observer>(
-    ctx: &mut Ctx<'_, O>,
+fn norm_tokens<N: Numerics>(
+    ctx: &mut Ctx<'_>,
     norm: &Norm<'_>,
     point: Point,
     x: &mut Tokens<'_, N>,
@@ -1260,30 +1292,30 @@ fn norm_tokens<N: Numerics, O: Observer>(
     for t in 0..tokens {
         x.load(t, row);
         layer_norm_rows(row, row.len(), norm, ctx.eps);
-        ctx.obs.observe(point, t, row);
+        ctx.observe(point, t, row);
         x.store(t, row);
     }
 }
 
 /// Runs the network from the stored input to the output planes, in the build
 /// of the float steps that the kernels name ([`Kernels::float_build`]).
-pub(crate) fn run<N: Numerics, O: Observer>(
+pub(crate) fn run<N: Numerics>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
     plan: &MemoryPlan,
     arena: &mut [u8],
-    ctx: &mut Ctx<'_, O>,
+    ctx: &mut Ctx<'_>,
 ) {
     match ctx.kernels.float_build() {
-        FloatBuild::Baseline => run_body::<N, O>(net, cfg, plan, arena, ctx),
+        FloatBuild::Baseline => run_body::<N>(net, cfg, plan, arena, ctx),
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `FloatBuild::X86Avx2` only comes with the x86 kernel sets,
         // whose unsafe constructors require AVX2.
-        FloatBuild::X86Avx2 => unsafe { run_avx2::<N, O>(net, cfg, plan, arena, ctx) },
+        FloatBuild::X86Avx2 => unsafe { run_avx2::<N>(net, cfg, plan, arena, ctx) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `FloatBuild::X86Avx512` only comes with the AVX-512 VNNI
         // kernel set, whose unsafe constructor requires AVX-512 F and BW.
-        FloatBuild::X86Avx512 => unsafe { run_avx512::<N, O>(net, cfg, plan, arena, ctx) },
+        FloatBuild::X86Avx512 => unsafe { run_avx512::<N>(net, cfg, plan, arena, ctx) },
     }
 }
 
@@ -1294,14 +1326,14 @@ pub(crate) fn run<N: Numerics, O: Observer>(
 /// The CPU must support AVX2, AVX-512 F and AVX-512 BW.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,avx512f,avx512bw")]
-unsafe fn run_avx512<N: Numerics, O: Observer>(
+unsafe fn run_avx512<N: Numerics>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
     plan: &MemoryPlan,
     arena: &mut [u8],
-    ctx: &mut Ctx<'_, O>,
+    ctx: &mut Ctx<'_>,
 ) {
-    run_body::<N, O>(net, cfg, plan, arena, ctx)
+    run_body::<N>(net, cfg, plan, arena, ctx)
 }
 
 /// [`run_body`] compiled with AVX2 enabled (not FMA: the compiler never fuses
@@ -1311,40 +1343,40 @@ unsafe fn run_avx512<N: Numerics, O: Observer>(
 /// The CPU must support AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn run_avx2<N: Numerics, O: Observer>(
+unsafe fn run_avx2<N: Numerics>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
     plan: &MemoryPlan,
     arena: &mut [u8],
-    ctx: &mut Ctx<'_, O>,
+    ctx: &mut Ctx<'_>,
 ) {
-    run_body::<N, O>(net, cfg, plan, arena, ctx)
+    run_body::<N>(net, cfg, plan, arena, ctx)
 }
 
 /// The forward pass; everything it calls is inlined into it, so that each
 /// build of it compiles the float steps for its own target features.
 #[inline(always)]
-fn run_body<N: Numerics, O: Observer>(
+fn run_body<N: Numerics>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
     plan: &MemoryPlan,
     arena: &mut [u8],
-    ctx: &mut Ctx<'_, O>,
+    ctx: &mut Ctx<'_>,
 ) {
-    patch_embed::<N, O>(net, cfg, plan, arena, ctx);
-    ctx.obs.stage_done(Phase::PatchEmbed);
-    encoder_decoder::<N, O>(net, cfg, plan, arena, ctx);
-    heads::<N, O>(net, cfg, plan, arena, ctx);
-    ctx.obs.stage_done(Phase::Heads);
+    patch_embed::<N>(net, cfg, plan, arena, ctx);
+    ctx.stage_done(Phase::PatchEmbed);
+    encoder_decoder::<N>(net, cfg, plan, arena, ctx);
+    heads::<N>(net, cfg, plan, arena, ctx);
+    ctx.stage_done(Phase::Heads);
 }
 
 #[inline(always)]
-fn patch_embed<N: Numerics, O: Observer>(
+fn patch_embed<N: Numerics>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
     plan: &MemoryPlan,
     arena: &mut [u8],
-    ctx: &mut Ctx<'_, O>,
+    ctx: &mut Ctx<'_>,
 ) {
     let l = &plan.layers[0];
     let [input, s0, s0_scales, tile_in, tile_out] = carve(
@@ -1397,7 +1429,7 @@ fn patch_embed<N: Numerics, O: Observer>(
         add_bias(out, net.patch_embed.bias);
         layer_norm_rows(out, c, &net.patch_norm, ctx.eps);
         for (r, row) in out.chunks_exact(c).enumerate() {
-            ctx.obs.observe(Point::PatchEmbed, start + r, row);
+            ctx.observe(Point::PatchEmbed, start + r, row);
         }
         s0.store_rows(|r| start + r, out, c);
         start += m;
@@ -1462,12 +1494,12 @@ fn stage_view<'b, N: Numerics>(
 
 /// Encoder, bottleneck and decoder, leaving the last decoder block's output in `x`.
 #[inline(always)]
-fn encoder_decoder<N: Numerics, O: Observer>(
+fn encoder_decoder<N: Numerics>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
     plan: &MemoryPlan,
     arena: &mut [u8],
-    ctx: &mut Ctx<'_, O>,
+    ctx: &mut Ctx<'_>,
 ) {
     // Encoder: skip[s] is the input of stage s.
     for s in 0..STAGES {
@@ -1504,7 +1536,7 @@ fn encoder_decoder<N: Numerics, O: Observer>(
                 &mut bufs,
             );
         }
-        ctx.obs.stage_done(Phase::Encoder(s as u8));
+        ctx.stage_done(Phase::Encoder(s as u8));
     }
     let deepest = cfg.stage_dim(STAGES - 1);
     let (mut x, _, _, bufs) = stage_view::<N>(arena, plan, STAGES - 1, None, None);
@@ -1516,7 +1548,7 @@ fn encoder_decoder<N: Numerics, O: Observer>(
         WINDOW_TOKENS,
         &mut bufs.row[..deepest],
     );
-    ctx.obs.stage_done(Phase::Bottleneck);
+    ctx.stage_done(Phase::Bottleneck);
 
     // Decoder: step 0 expands the bottleneck; steps 1..=3 concat, blocks, expand.
     for i in 0..STAGES {
@@ -1567,7 +1599,7 @@ fn encoder_decoder<N: Numerics, O: Observer>(
                 &mut bufs,
             );
         }
-        ctx.obs.stage_done(Phase::Decoder(i as u8));
+        ctx.stage_done(Phase::Decoder(i as u8));
     }
 }
 
@@ -1764,12 +1796,12 @@ const HEAD_GROUP: usize = 8 * TILE_ROWS;
 /// The decoder's `norm_up`, the final x4 expand, its LayerNorm and the four
 /// heads, fused per token, writing the quality, angle and width planes.
 #[inline(always)]
-fn heads<N: Numerics, O: Observer>(
+fn heads<N: Numerics>(
     net: &Network<'_, N::Weight>,
     cfg: &ModelConfig,
     plan: &MemoryPlan,
     arena: &mut [u8],
-    ctx: &mut Ctx<'_, O>,
+    ctx: &mut Ctx<'_>,
 ) {
     let h = &plan.head;
     // The width plane's tail may lie inside `x` (see [`MemoryPlan`]): one
@@ -1810,7 +1842,7 @@ fn heads<N: Numerics, O: Observer>(
             }
             layer_norm_rows(rows, c, &net.norm_up, ctx.eps);
             for (r, row) in rows.chunks_exact(c).enumerate() {
-                ctx.obs.observe(Point::NormUp, start + r0 + r, row);
+                ctx.observe(Point::NormUp, start + r0 + r, row);
             }
             kernel_rows_scaled::<N>(
                 rows,
@@ -1843,8 +1875,7 @@ fn heads<N: Numerics, O: Observer>(
                     for (r, v) in v.iter().take(tile.len() / c).enumerate() {
                         let p = layout.output_index(start + t * TILE_ROWS + r, q, GRID, 4);
                         for (j, value) in v.iter().enumerate() {
-                            ctx.obs
-                                .observe(Point::Head(j as u8), p, core::slice::from_ref(value));
+                            ctx.observe(Point::Head(j as u8), p, core::slice::from_ref(value));
                         }
                         let a = crate::postprocess::pixel_angle(v[1], v[2]);
                         quality[p] = MapElem::encode(v[0], map.quality);
@@ -1862,8 +1893,7 @@ fn heads<N: Numerics, O: Observer>(
                 for (r, (v, a)) in v.iter().zip(angles).take(n).enumerate() {
                     let p = layout.output_index(start + r0 + r, q, GRID, 4);
                     for (j, value) in v.iter().enumerate() {
-                        ctx.obs
-                            .observe(Point::Head(j as u8), p, core::slice::from_ref(value));
+                        ctx.observe(Point::Head(j as u8), p, core::slice::from_ref(value));
                     }
                     quality[p] = MapElem::encode(v[0], map.quality);
                     angle[p] = MapElem::encode(a, map.angle);

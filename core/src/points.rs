@@ -224,27 +224,33 @@ pub enum Phase {
 /// `index` is the token (or, for [`Point::Head`] and [`Point::Input`], the
 /// flat element) at which `values` start in the reference's row-major layout:
 /// token tensors are `(L, C)`, so `values` is one token's channels.
+///
+/// The forward pass takes it as `&mut dyn Observer`, so it is compiled once per
+/// precision whatever the observer.
 pub trait Observer {
-    /// Whether [`Observer::observe`] does anything; the engine skips work
-    /// done only to report values when it does not.
-    const OBSERVES_VALUES: bool = true;
+    /// Whether [`Observer::observe`] does anything; the engine asks once per
+    /// pass and then skips the calls, and the work done only to report
+    /// values, when it does not.
+    fn observes_values(&self) -> bool {
+        true
+    }
 
     /// Called once per token (or contiguous run) of every activation point.
-    #[inline(always)]
     fn observe(&mut self, point: Point, index: usize, values: &[f32]) {
         let _ = (point, index, values);
     }
 
     /// Called when a phase of the forward pass is complete (for timing).
-    #[inline(always)]
     fn stage_done(&mut self, phase: Phase) {
         let _ = phase;
     }
 }
 
-/// The observer that ignores everything; compiles away.
+/// The observer that ignores everything.
 impl Observer for () {
-    const OBSERVES_VALUES: bool = false;
+    fn observes_values(&self) -> bool {
+        false
+    }
 }
 
 #[cfg(test)]

@@ -255,7 +255,9 @@ struct StageTimer {
 }
 
 impl Observer for StageTimer {
-    const OBSERVES_VALUES: bool = false;
+    fn observes_values(&self) -> bool {
+        false
+    }
 
     fn stage_done(&mut self, phase: Phase) {
         let now = Instant::now();

@@ -118,7 +118,9 @@ struct PhaseTicks<'o, W: Write> {
 }
 
 impl<W: Write> Observer for PhaseTicks<'_, W> {
-    const OBSERVES_VALUES: bool = false;
+    fn observes_values(&self) -> bool {
+        false
+    }
 
     fn stage_done(&mut self, phase: Phase) {
         let now = counter::ticks();
