@@ -78,6 +78,23 @@ impl<'c> Ctx<'c> {
         }
     }
 
+    /// Reports each `width`-element row of `rows` as `point` at token `index(r)`,
+    /// if the observer observes values.
+    #[inline(always)]
+    fn observe_rows(
+        &mut self,
+        point: Point,
+        rows: &[f32],
+        width: usize,
+        index: impl Fn(usize) -> usize,
+    ) {
+        if self.observes {
+            for (r, row) in rows.chunks_exact(width).enumerate() {
+                self.obs.observe(point, index(r), row);
+            }
+        }
+    }
+
     /// Tells the observer that `phase` is complete.
     #[inline(always)]
     fn stage_done(&mut self, phase: Phase) {
@@ -839,9 +856,7 @@ fn attention<N: Numerics>(
                     x.load(token[start + r], row);
                 }
                 layer_norm_rows(rows, dim, &blk.norm1, ctx.eps);
-                for (r, row) in rows.chunks_exact(dim).enumerate() {
-                    ctx.observe(pt(BlockSite::Norm1), token[start + r], row);
-                }
+                ctx.observe_rows(pt(BlockSite::Norm1), rows, dim, |r| token[start + r]);
                 kernel_rows_scaled::<N>(
                     rows,
                     dim,
@@ -926,9 +941,7 @@ fn attention<N: Numerics>(
                     false,
                 );
                 x.add_residual(|r| token[start + r], out, blk.proj.bias);
-                for (r, row) in out.chunks_exact(dim).enumerate() {
-                    ctx.observe(pt(BlockSite::Residual), token[start + r], row);
-                }
+                ctx.observe_rows(pt(BlockSite::Residual), out, dim, |r| token[start + r]);
                 x.store_rows(|r| token[start + r], out, dim);
                 start += m;
             }
@@ -1031,9 +1044,7 @@ fn mlp<N: Numerics>(
             x.load(start + r, row);
         }
         layer_norm_rows(rows, dim, &blk.norm2, ctx.eps);
-        for (r, row) in rows.chunks_exact(dim).enumerate() {
-            ctx.observe(pt(BlockSite::Norm2), start + r, row);
-        }
+        ctx.observe_rows(pt(BlockSite::Norm2), rows, dim, |r| start + r);
         kernel_rows_scaled::<N>(
             rows,
             dim,
@@ -1054,12 +1065,12 @@ fn mlp<N: Numerics>(
             h,
             false,
         );
-        for (r, hr) in h.chunks_exact_mut(hidden).enumerate() {
+        for hr in h.chunks_exact_mut(hidden) {
             for (v, b) in hr.iter_mut().zip(blk.fc1.bias) {
                 *v = (*v + b).max(0.0);
             }
-            ctx.observe(pt(BlockSite::Hidden), start + r, hr);
         }
+        ctx.observe_rows(pt(BlockSite::Hidden), h, hidden, |r| start + r);
         // The f32 hidden layer becomes kernel input, then its buffer takes the output.
         let (h, h_in): (&mut [f32], &mut [N::KernelIn]) = if wide {
             (
@@ -1082,9 +1093,7 @@ fn mlp<N: Numerics>(
             false,
         );
         x.add_residual(|r| start + r, out, blk.fc2.bias);
-        for (r, row) in out.chunks_exact(dim).enumerate() {
-            ctx.observe(pt(BlockSite::Output), start + r, row);
-        }
+        ctx.observe_rows(pt(BlockSite::Output), out, dim, |r| start + r);
         x.store_rows(|r| start + r, out, dim);
         start += m;
     }
@@ -1158,9 +1167,7 @@ fn merge<N: Numerics>(
             }
         }
         layer_norm_rows(rows, k, &mg.norm, ctx.eps);
-        for (r, row) in rows.chunks_exact(k).enumerate() {
-            ctx.observe(Point::MergeNorm(s), start + r, row);
-        }
+        ctx.observe_rows(Point::MergeNorm(s), rows, k, |r| start + r);
         kernel_rows_scaled::<N>(rows, k, a, &mut row_scales[..m]);
         let out = &mut rows[..m * n];
         N::gemm(
@@ -1172,9 +1179,7 @@ fn merge<N: Numerics>(
             out,
             false,
         );
-        for (r, row) in out.chunks_exact(n).enumerate() {
-            ctx.observe(Point::Downsample(s), start + r, row);
-        }
+        ctx.observe_rows(Point::Downsample(s), out, n, |r| start + r);
         dst.store_rows(|r| start + r, out, n);
         start += m;
     }
@@ -1227,9 +1232,7 @@ fn expand<N: Numerics>(
         N::gemm(ctx.kernels, a, &scales[..m], m, &ex.expand, out, false);
         // Each output row holds its token's 4 new tokens, in order.
         layer_norm_rows(out, half, &ex.norm, ctx.eps);
-        for (q, row) in out.chunks_exact(half).enumerate() {
-            ctx.observe(Point::Expand(i), dst(start, q), row);
-        }
+        ctx.observe_rows(Point::Expand(i), out, half, |q| dst(start, q));
         x.store_rows(|q| dst(start, q), out, half);
         end = start;
     }
@@ -1271,9 +1274,7 @@ fn concat<N: Numerics>(
             );
         }
         add_bias(out, lin.bias);
-        for (r, row) in out.chunks_exact(dim).enumerate() {
-            ctx.observe(Point::ConcatLinear(i), start + r, row);
-        }
+        ctx.observe_rows(Point::ConcatLinear(i), out, dim, |r| start + r);
         x.store_rows(|r| start + r, out, dim);
         start += m;
     }
@@ -1428,9 +1429,7 @@ fn patch_embed<N: Numerics>(
         );
         add_bias(out, net.patch_embed.bias);
         layer_norm_rows(out, c, &net.patch_norm, ctx.eps);
-        for (r, row) in out.chunks_exact(c).enumerate() {
-            ctx.observe(Point::PatchEmbed, start + r, row);
-        }
+        ctx.observe_rows(Point::PatchEmbed, out, c, |r| start + r);
         s0.store_rows(|r| start + r, out, c);
         start += m;
     }
@@ -1841,9 +1840,7 @@ fn heads<N: Numerics>(
                 x.load(start + r0 + r, row);
             }
             layer_norm_rows(rows, c, &net.norm_up, ctx.eps);
-            for (r, row) in rows.chunks_exact(c).enumerate() {
-                ctx.observe(Point::NormUp, start + r0 + r, row);
-            }
+            ctx.observe_rows(Point::NormUp, rows, c, |r| start + r0 + r);
             kernel_rows_scaled::<N>(
                 rows,
                 c,
@@ -1874,8 +1871,10 @@ fn heads<N: Numerics>(
                     folded.apply_rows(tile, ctx.eps, &mut v);
                     for (r, v) in v.iter().take(tile.len() / c).enumerate() {
                         let p = layout.output_index(start + t * TILE_ROWS + r, q, GRID, 4);
-                        for (j, value) in v.iter().enumerate() {
-                            ctx.observe(Point::Head(j as u8), p, core::slice::from_ref(value));
+                        if ctx.observes {
+                            for (j, value) in v.iter().enumerate() {
+                                ctx.observe(Point::Head(j as u8), p, core::slice::from_ref(value));
+                            }
                         }
                         let a = crate::postprocess::pixel_angle(v[1], v[2]);
                         quality[p] = MapElem::encode(v[0], map.quality);
@@ -1892,8 +1891,10 @@ fn heads<N: Numerics>(
                 let n = folded.apply(&out[r0 * c..], ctx.eps, avx512, &mut v, &mut angles);
                 for (r, (v, a)) in v.iter().zip(angles).take(n).enumerate() {
                     let p = layout.output_index(start + r0 + r, q, GRID, 4);
-                    for (j, value) in v.iter().enumerate() {
-                        ctx.observe(Point::Head(j as u8), p, core::slice::from_ref(value));
+                    if ctx.observes {
+                        for (j, value) in v.iter().enumerate() {
+                            ctx.observe(Point::Head(j as u8), p, core::slice::from_ref(value));
+                        }
                     }
                     quality[p] = MapElem::encode(v[0], map.quality);
                     angle[p] = MapElem::encode(a, map.angle);
