@@ -46,8 +46,7 @@ grasps_of() {
   grep -o '"grasps":\[[^]]*\]' <<<"$1" || echo "no grasps in: $1"
 }
 
-failed=0
-# MODEL FRAME [CROP]
+# check M F [CROP]: compares one case; prints its report line, fails on a mismatch.
 check() {
   local m=$1 f=$2 crop=${3:-} fw host
   fw=$("$here/qemu.sh" --board "$board" --elf "$elf" --model "$m" --frame "$f" ${crop:+--crop "$crop"})
@@ -58,17 +57,31 @@ check() {
     echo "ok   $name: $(grasps_of "$fw" | grep -o '"row"' | wc -l) grasp(s) equal," \
       "$(grep -o '"instructions":[0-9]*' <<<"$fw" | cut -d: -f2) instructions"
   else
-    echo "FAIL $name" >&2
-    echo "  firmware: $(grasps_of "$fw")" >&2
-    echo "  host:     $(grasps_of "$host")" >&2
-    failed=1
+    echo "FAIL $name"
+    echo "  firmware: $(grasps_of "$fw")"
+    echo "  host:     $(grasps_of "$host")"
+    return 1
   fi
 }
 
-check "$model" "$cornell/pcd0100d.tiff"
-check "$model" "$cornell/pcd0150d.tiff"
-check "$model" "$cornell/pcd0121d.tiff" 250,300
-check "$tmp/random.tfg" "$cornell/pcd0110d.tiff"
-# The runner's default model: our own network, of the pixel-shuffle PatchExpand layout.
-check "$repo/weights/tfgrasp_c24_d_simmix.int8.tfg" "$cornell/pcd0137d.tiff"
+# The cases run concurrently (QEMU emulates on one thread), each into its own
+# report, printed in order.
+cases=(
+  "$model|$cornell/pcd0100d.tiff|"
+  "$model|$cornell/pcd0150d.tiff|"
+  "$model|$cornell/pcd0121d.tiff|250,300"
+  "$tmp/random.tfg|$cornell/pcd0110d.tiff|"
+  "$repo/weights/tfgrasp_c24_d_simmix.int8.tfg|$cornell/pcd0137d.tiff|"
+)
+pids=()
+for i in "${!cases[@]}"; do
+  IFS='|' read -r m f crop <<<"${cases[$i]}"
+  check "$m" "$f" "$crop" >"$tmp/case$i.txt" 2>&1 &
+  pids+=($!)
+done
+failed=0
+for i in "${!cases[@]}"; do
+  wait "${pids[$i]}" || failed=1
+  cat "$tmp/case$i.txt"
+done
 exit $failed
