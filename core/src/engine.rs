@@ -8,7 +8,7 @@ use crate::blob::{Blob, BlobError, Header, Precision};
 use crate::config::{ModelConfig, MAP_PIXELS};
 use crate::forward::{self, carve, typed, Ctx, Scales};
 use crate::grasp::Grasp;
-use crate::kernels::Kernels;
+use crate::kernels::{Kernels, PanelGroup};
 use crate::maps::{GraspMaps, MapElem, MapScales};
 use crate::network::{BlobSource, Network};
 use crate::numerics::{Int8, Numerics};
@@ -78,6 +78,45 @@ impl<'a> Model<'a> {
     pub fn plan(&self) -> MemoryPlan {
         MemoryPlan::new(&self.header.config, self.header.precision)
     }
+
+    /// [`PanelGroup`]s that [`Model::pack_weights`] needs for `kernels`: 0
+    /// unless the model is int8 and `kernels`' int8 product takes packed
+    /// panels ([`Kernels::packs_i8`]).
+    pub fn packed_groups(&self, kernels: &Kernels) -> usize {
+        match self.weights {
+            Weights::Int8(net) => net.packed_groups(&self.header.config, kernels),
+            #[cfg(feature = "float")]
+            Weights::F32(_) | Weights::F16(_) => 0,
+        }
+    }
+
+    /// Packs the int8 weights once, into `store`, in the panels `kernels`'
+    /// int8 product takes, so that no product packs them again. Every kernel
+    /// set still computes the same bits; only `kernels`' product reads the
+    /// panels, others read the blob's rows. Does nothing where
+    /// [`Model::packed_groups`] is 0.
+    pub fn pack_weights(
+        &mut self,
+        kernels: &Kernels,
+        store: &'a mut [PanelGroup],
+    ) -> Result<(), EngineError> {
+        let needed = self.packed_groups(kernels);
+        if needed == 0 {
+            return Ok(());
+        }
+        if store.len() < needed {
+            return Err(EngineError::PanelStoreTooSmall {
+                needed,
+                found: store.len(),
+            });
+        }
+        let cfg = self.header.config;
+        #[allow(irrefutable_let_patterns)] // without the `float` feature int8 is the only precision
+        if let Weights::Int8(net) = &mut self.weights {
+            net.pack(&cfg, kernels, store);
+        }
+        Ok(())
+    }
 }
 
 /// Why the engine could not process a frame.
@@ -89,6 +128,13 @@ pub enum EngineError {
         /// Bytes the plan needs.
         needed: usize,
         /// Bytes given.
+        found: usize,
+    },
+    /// The store given to [`Model::pack_weights`] is shorter than [`Model::packed_groups`].
+    PanelStoreTooSmall {
+        /// Groups the model's panels need.
+        needed: usize,
+        /// Groups given.
         found: usize,
     },
     /// A prepared input has the wrong number of values.
@@ -124,6 +170,10 @@ impl core::fmt::Display for EngineError {
                     "working memory of {found} bytes is too small: the model needs {needed}"
                 )
             }
+            Self::PanelStoreTooSmall { needed, found } => write!(
+                f,
+                "a store of {found} panel groups is too small for the packed weights: they need {needed}"
+            ),
             Self::InputLength { expected, found } => {
                 write!(f, "input has {found} values, the model needs {expected}")
             }

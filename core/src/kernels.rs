@@ -39,6 +39,102 @@ pub type GemmF16 = fn(a: &[f32], m: usize, w: &Matrix<'_, f16>, out: &mut [f32],
 pub type GemmI8 =
     fn(a: &[i8], a_scales: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut [f32], accumulate: bool);
 
+/// Packs an int8 matrix for a kernel set's products ([`Kernels::packs_i8`]):
+/// blocks of `block_rows` rows, into `out` (at least [`Panels::groups_for`]
+/// groups); returns the panels' view of `out`.
+pub type PackI8 = for<'p> fn(
+    w: &Matrix<'_, i8>,
+    block_rows: usize,
+    out: &'p mut [PanelGroup],
+) -> Option<Panels<'p>>;
+
+/// Rows of an int8 matrix per packed panel (the i32 lanes of one AVX-512 vector).
+pub const PANEL_ROWS: usize = 16;
+
+/// 64 bytes of packed int8 weights (one AVX-512 vector), 64-byte aligned.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(C, align(64))]
+pub struct PanelGroup(pub [u8; 64]);
+
+impl PanelGroup {
+    /// All zero bytes.
+    pub const ZERO: Self = Self([0; 64]);
+}
+
+/// An int8 matrix's rows packed once, before any product, for a kernel set
+/// that multiplies packed panels (the AVX-512 VNNI one): the matrix as blocks
+/// of `block_rows` rows (one attention head's rows of `qkv`, one pixel's rows
+/// of the final expand, or the whole matrix), each block as
+/// `block_rows.div_ceil(16)` panels of 16 rows, each panel `panel_groups`
+/// [`PanelGroup`]s: group `g` holds columns `4g..4g + 4` of the panel's 16
+/// rows, plus 128 (the kernel's unsigned operand); rows and columns past the
+/// matrix's hold 128.
+///
+/// Only [`Kernels::packs_i8`] makes them, and [`Matrix::row_block`] and
+/// [`Matrix::column_block`] keep them where the block starts on a block and
+/// a group boundary.
+#[derive(Clone, Copy, Debug)]
+pub struct Panels<'a> {
+    groups: &'a [PanelGroup],
+    block_rows: usize,
+    panel_groups: usize,
+    first_group: usize,
+}
+
+impl<'a> Panels<'a> {
+    /// Groups a `rows x cols` matrix takes, packed in blocks of `block_rows` rows.
+    pub fn groups_for(rows: usize, cols: usize, block_rows: usize) -> usize {
+        let block_rows = block_rows.clamp(1, rows.max(1));
+        rows.div_ceil(block_rows) * block_rows.div_ceil(PANEL_ROWS) * cols.div_ceil(64) * 16
+    }
+
+    /// The panels of rows `lo..hi`, if `lo` starts a block and the rows either
+    /// stay within it or the blocks are whole panels.
+    fn row_block(self, lo: usize, hi: usize) -> Option<Self> {
+        let b = self.block_rows;
+        if !lo.is_multiple_of(b) || (hi.saturating_sub(lo) > b && !b.is_multiple_of(PANEL_ROWS)) {
+            return None;
+        }
+        let start = lo / b * b.div_ceil(PANEL_ROWS) * self.panel_groups;
+        Some(Self {
+            groups: self.groups.get(start..)?,
+            ..self
+        })
+    }
+
+    /// The panels of columns `lo..`, if `lo` starts a group.
+    fn column_block(self, lo: usize) -> Option<Self> {
+        lo.is_multiple_of(4).then_some(Self {
+            first_group: self.first_group + lo / 4,
+            ..self
+        })
+    }
+}
+
+impl<'a> Matrix<'a, i8> {
+    /// This matrix with `panels` (made from it by [`Kernels::packs_i8`]).
+    pub fn with_panels(self, panels: Panels<'a>) -> Self {
+        Self {
+            panels: Some(panels),
+            ..self
+        }
+    }
+}
+
+/// Keeps a matrix's panels for a row block (see [`Panels`]).
+pub(crate) fn panels_row_block<'a>(
+    panels: Option<Panels<'a>>,
+    lo: usize,
+    hi: usize,
+) -> Option<Panels<'a>> {
+    panels?.row_block(lo, hi)
+}
+
+/// Keeps a matrix's panels for the column block starting at `lo` (see [`Panels`]).
+pub(crate) fn panels_column_block(panels: Option<Panels<'_>>, lo: usize) -> Option<Panels<'_>> {
+    panels?.column_block(lo)
+}
+
 /// A set of matrix kernels.
 #[derive(Clone, Copy)]
 pub struct Kernels {
@@ -50,6 +146,10 @@ pub struct Kernels {
     pub f16: GemmF16,
     /// i8 x i8.
     pub i8: GemmI8,
+    /// Packs int8 weights into the panels the int8 product takes, where it
+    /// takes packed panels (see [`Panels`]); `None` where it reads the rows as
+    /// stored.
+    pub packs_i8: Option<PackI8>,
     /// Which build of the forward pass's float steps runs with these kernels.
     float: FloatBuild,
 }
@@ -89,6 +189,7 @@ impl Kernels {
         f32: gemm_f32_portable,
         f16: gemm_f16_portable,
         i8: gemm_i8_portable,
+        packs_i8: None,
         float: FloatBuild::Baseline,
     };
 
@@ -736,6 +837,16 @@ mod x86_vnni {
         }
     }
 
+    /// [`pack`] with the features it needs enabled, for packing outside a product.
+    ///
+    /// # Safety
+    /// As for [`pack`].
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    unsafe fn pack_panel(w: &[*const i8; PANEL], k: usize, panel: *mut __m512i) {
+        // SAFETY: as documented.
+        unsafe { pack(w, k, panel) }
+    }
+
     /// `128 * sum(a[..k])`, the offset the unsigned panel adds to each column.
     ///
     /// # Safety
@@ -832,12 +943,17 @@ mod x86_vnni {
         }
     }
 
+    /// # Safety
+    /// AVX-512 F, BW and VNNI must be available; the bounds `i8_entry` checks
+    /// must hold, `w.panels` (if any) among them.
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
     unsafe fn gemm(a: &[i8], s: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut [f32], acc: bool) {
         let (k, n) = (w.cols, w.rows);
         let (a_ptr, w_ptr, out_ptr) = (a.as_ptr(), w.data.as_ptr(), out.as_mut_ptr());
+        // Packed once per call into this scratch, panel by panel, unless the
+        // matrix comes with its panels.
         let mut scratch = [MaybeUninit::<__m512i>::uninit(); MAX_GROUPS];
-        let panel = scratch.as_mut_ptr().cast::<__m512i>();
+        let scratch = scratch.as_mut_ptr().cast::<__m512i>();
         let mut i0 = 0;
         while i0 < m {
             let mm = GROUP.min(m - i0);
@@ -856,9 +972,22 @@ mod x86_vnni {
                 // k elements (the pointers past cc repeat the last row), that
                 // k <= MAX_K (the scratch holds every group) and that the scales
                 // cover n; the features are enabled.
-                let w_scales = unsafe {
-                    pack(&wp, k, panel);
-                    _mm512_maskz_loadu_ps(cols, w.scales.as_ptr().add(col))
+                let (panel, w_scales) = unsafe {
+                    let panel = match &w.panels {
+                        Some(p) => p
+                            .groups
+                            .as_ptr()
+                            .add(col / PANEL * p.panel_groups + p.first_group)
+                            .cast::<__m512i>(),
+                        None => {
+                            pack(&wp, k, scratch);
+                            scratch.cast_const()
+                        }
+                    };
+                    (
+                        panel,
+                        _mm512_maskz_loadu_ps(cols, w.scales.as_ptr().add(col)),
+                    )
                 };
                 let mut i = i0;
                 while i < i0 + mm {
@@ -910,18 +1039,73 @@ mod x86_vnni {
         acc: bool,
     ) {
         let (k, n) = (w.cols, w.rows);
+        // Each panel the loop reads lies inside the packed groups: panels
+        // start every `panel_groups` groups, and a row block of panels either
+        // stays within one block or has blocks of whole panels.
+        let panels_cover = |p: &Panels<'_>| {
+            (n <= p.block_rows || p.block_rows.is_multiple_of(PANEL))
+                && (n == 0
+                    || ((n - 1) / PANEL * p.panel_groups + p.first_group + k.div_ceil(4)
+                        <= p.groups.len()))
+        };
         let covered = k <= MAX_K
             && a.len() >= m * k
             && out.len() >= m * n
             && s.len() >= m
             && w.scales.len() >= n
-            && (n == 0 || w.data.len() >= (n - 1) * w.stride + k);
+            && (n == 0 || w.data.len() >= (n - 1) * w.stride + k)
+            && w.panels.as_ref().is_none_or(panels_cover);
         if !covered {
             return gemm_i8_body(a, s, m, w, out, acc);
         }
         // SAFETY: only reachable through `Kernels::x86_avx512_vnni_unchecked`,
         // whose caller guarantees AVX-512 F/BW/VNNI; bounds were checked above.
         unsafe { gemm(a, s, m, w, out, acc) }
+    }
+
+    /// Packs `w` in blocks of `block_rows` rows (see [`Panels`]) into `out`;
+    /// `None` if `out` is too short or a row is longer than the kernel takes.
+    pub(super) fn pack_entry<'p>(
+        w: &Matrix<'_, i8>,
+        block_rows: usize,
+        out: &'p mut [PanelGroup],
+    ) -> Option<Panels<'p>> {
+        let (rows, k) = (w.rows, w.cols);
+        let block_rows = block_rows.clamp(1, rows.max(1));
+        let needed = Panels::groups_for(rows, k, block_rows);
+        if k > MAX_K || out.len() < needed || (rows > 0 && w.data.len() < (rows - 1) * w.stride + k)
+        {
+            return None;
+        }
+        let panel_groups = k.div_ceil(64) * 16;
+        let mut at = 0;
+        for b0 in (0..rows).step_by(block_rows) {
+            let block_end = (b0 + block_rows).min(rows);
+            for p0 in (b0..b0 + block_rows).step_by(PANEL) {
+                // Rows past the block (or the matrix) repeat a row of the
+                // panel; their columns are never stored. Only rows of this
+                // block are read.
+                let last = (p0 + PANEL).min(block_end).max(p0 + 1) - 1;
+                let wp: [*const i8; PANEL] = core::array::from_fn(|c| {
+                    let r = (p0 + c).min(last).min(rows - 1);
+                    w.data.as_ptr().wrapping_add(r * w.stride)
+                });
+                // SAFETY: only reachable through
+                // `Kernels::x86_avx512_vnni_unchecked` (AVX-512 F/BW/VNNI);
+                // every row pointer is valid for k reads (checked above), k <=
+                // MAX_K, and `out` holds `needed` groups from `at`, of which
+                // the panel writes `panel_groups`; `PanelGroup` is 64 bytes,
+                // 64-byte aligned, as `__m512i` stores need.
+                unsafe { pack_panel(&wp, k, out.as_mut_ptr().add(at).cast::<__m512i>()) };
+                at += panel_groups;
+            }
+        }
+        Some(Panels {
+            groups: &out[..needed],
+            block_rows,
+            panel_groups,
+            first_group: 0,
+        })
     }
 }
 
@@ -1504,6 +1688,7 @@ impl Kernels {
             f32: x86::f32_entry,
             f16: x86::f16_entry,
             i8: x86::i8_entry,
+            packs_i8: None,
             float: FloatBuild::X86Avx2,
         }
     }
@@ -1518,6 +1703,7 @@ impl Kernels {
             name: "x86-avx512-vnni",
             // SAFETY: the caller guarantees AVX2, FMA and F16C among the rest.
             i8: x86_vnni::i8_entry,
+            packs_i8: Some(x86_vnni::pack_entry),
             float: FloatBuild::X86Avx512,
             ..unsafe { Self::x86_avx2_unchecked() }
         }
@@ -1988,6 +2174,7 @@ mod tests {
                 stride,
                 data: &w,
                 scales: &ws,
+                panels: None,
             };
             let mat = full.column_block(5, stride);
             let mut reference = std::vec![0.0f32; m * n];
@@ -2006,6 +2193,104 @@ mod tests {
                 (kernels.i8)(&a, &s, m, &mat, &mut out, true);
                 let doubled: std::vec::Vec<f32> = reference.iter().map(|v| v + v).collect();
                 assert_eq!(out, doubled, "{} accumulate", kernels.name);
+            }
+        }
+    }
+
+    #[test]
+    fn packed_panels_give_the_portable_bits() {
+        let Some(packer) = kernel_sets().find(|k| k.packs_i8.is_some()) else {
+            // Only the AVX-512 VNNI product takes panels; nothing else packs.
+            assert!(kernel_sets().all(|k| k.packs_i8.is_none()));
+            return;
+        };
+        let pack = packer.packs_i8.expect("packer");
+        // (rows, cols, block rows): qkv with 24- and 48-wide heads, the final
+        // expand of embed 24, whole matrices of odd sizes, a long reduction.
+        let cases = [
+            (72, 24, 24),
+            (144, 48, 48),
+            (384, 24, 24),
+            (96, 384, 96),
+            (33, 70, 33),
+            (17, 1536, 17),
+            (40, 9, 8),
+        ];
+        for (rows, cols, block) in cases {
+            let stride = cols + 3;
+            let w: std::vec::Vec<i8> = values(rows * stride, 5)
+                .map(|v| (v * 127.0) as i8)
+                .map(|v| if v == -127 { -128 } else { v })
+                .collect();
+            let ws: std::vec::Vec<f32> = values(rows, 6).map(|v| v.abs() + 0.01).collect();
+            let plain = Matrix {
+                rows,
+                cols,
+                stride,
+                data: &w,
+                scales: &ws,
+                panels: None,
+            };
+            let mut store = std::vec![PanelGroup::ZERO; Panels::groups_for(rows, cols, block)];
+            let short = store.len() - 1;
+            assert!(
+                pack(&plain, block, &mut store[..short]).is_none(),
+                "a short store is refused"
+            );
+            let packed = plain.with_panels(pack(&plain, block, &mut store).expect("packs"));
+            // (view of the packed matrix, the same view of the plain one, whether it keeps panels)
+            let mut views = std::vec![(packed, plain, true)];
+            for b in 0..rows.div_ceil(block) {
+                let (lo, hi) = (b * block, ((b + 1) * block).min(rows));
+                views.push((packed.row_block(lo, hi), plain.row_block(lo, hi), true));
+            }
+            if rows > block + 8 {
+                let multi = block.is_multiple_of(PANEL_ROWS);
+                views.push((
+                    packed.row_block(block, rows),
+                    plain.row_block(block, rows),
+                    multi,
+                ));
+                // Starts inside a block, or spans blocks of part panels: no panels.
+                views.push((packed.row_block(8, rows), plain.row_block(8, rows), false));
+            }
+            for lo in [4, 3] {
+                if cols > lo {
+                    let keep = lo % 4 == 0;
+                    views.push((
+                        packed.column_block(lo, cols),
+                        plain.column_block(lo, cols),
+                        keep,
+                    ));
+                    views.push((
+                        packed.column_block(0, cols - lo),
+                        plain.column_block(0, cols - lo),
+                        true,
+                    ));
+                }
+            }
+            for (i, (pv, view, keeps)) in views.into_iter().enumerate() {
+                assert_eq!(
+                    pv.panels.is_some(),
+                    keeps,
+                    "rows {rows} cols {cols} view {i}"
+                );
+                let (n, k) = (view.rows, view.cols);
+                for m in [1, 8, 49, 70] {
+                    let a: std::vec::Vec<i8> =
+                        values(m * k, 7).map(|v| (v * 127.0) as i8).collect();
+                    let s: std::vec::Vec<f32> = values(m, 8).map(|v| v.abs() + 0.01).collect();
+                    let mut reference = std::vec![0.5f32; m * n];
+                    (Kernels::PORTABLE.i8)(&a, &s, m, &view, &mut reference, true);
+                    let mut out = std::vec![0.5f32; m * n];
+                    (packer.i8)(&a, &s, m, &pv, &mut out, true);
+                    assert!(
+                        out.iter()
+                            .zip(&reference)
+                            .all(|(x, y)| x.to_bits() == y.to_bits()),
+                        "rows {rows} cols {cols} block {block} view {i} m {m}"
+                    );
+                }
             }
         }
     }
@@ -2049,6 +2334,7 @@ mod tests {
                 stride: k,
                 data: &w,
                 scales: &ws,
+                panels: None,
             };
             // The same shape as the right-hand column block of a wider matrix.
             let wide: std::vec::Vec<i8> = w
@@ -2065,6 +2351,7 @@ mod tests {
                 stride: k + 8,
                 data: &wide,
                 scales: &ws,
+                panels: None,
             };
             for mat in [mat, wide.column_block(8, k + 8)] {
                 let mut reference = std::vec![0.0f32; m * n];
@@ -2091,6 +2378,7 @@ mod tests {
                 stride: k,
                 data: &w,
                 scales: &[],
+                panels: None,
             };
             let math = Matrix {
                 rows: n,
@@ -2098,6 +2386,7 @@ mod tests {
                 stride: k,
                 data: &wh,
                 scales: &[],
+                panels: None,
             };
             let mut exact = std::vec![0.0f64; m * n];
             for i in 0..m {
@@ -2159,6 +2448,7 @@ mod tests {
             stride: k,
             data: &w,
             scales: &[],
+            panels: None,
         };
         let block = full.column_block(24, 40);
         for kernels in kernel_sets() {

@@ -10,6 +10,7 @@ use core::fmt;
 
 use crate::blob::{BlobError, DType, EntryError, Precision, TensorReader};
 use crate::config::{ModelConfig, BLOCKS_PER_STAGE, HEADS, MLP_RATIO, PATCH_SIZE, STAGES, WINDOW};
+use crate::kernels::{panels_column_block, panels_row_block, Kernels, Panels};
 use crate::points::Stage;
 
 /// Element type of stored weight matrices.
@@ -58,6 +59,10 @@ pub struct Matrix<'a, W> {
     pub data: &'a [W],
     /// Per-row dequantisation scales (int8), otherwise empty.
     pub scales: &'a [f32],
+    /// These rows packed for the int8 product of a kernel set that takes
+    /// packed panels (made from this matrix by [`Kernels::packs_i8`]), if they
+    /// have been; `None` otherwise.
+    pub panels: Option<Panels<'a>>,
 }
 
 impl<'a, W> Matrix<'a, W> {
@@ -70,6 +75,7 @@ impl<'a, W> Matrix<'a, W> {
             stride: self.stride,
             data,
             scales: self.scales.get(lo..hi).unwrap_or(&[]),
+            panels: panels_row_block(self.panels, lo, hi),
         }
     }
 
@@ -81,6 +87,7 @@ impl<'a, W> Matrix<'a, W> {
             stride: self.stride,
             data: self.data.get(lo..).unwrap_or(&[]),
             scales: self.scales,
+            panels: panels_column_block(self.panels, lo),
         }
     }
 
@@ -171,6 +178,84 @@ pub struct Network<'a, W> {
     pub up: Expand<'a, W>,
     /// The four 1x1 head convolutions stacked `[4, C]`: quality, cos, sin, width.
     pub heads: &'a [f32],
+}
+
+impl<'a, W> Network<'a, W> {
+    /// Every weight matrix, with the rows of the blocks the forward pass takes
+    /// it in (one head's rows of `qkv`, one pixel's rows of the final expand;
+    /// otherwise all its rows).
+    fn matrices_mut(&mut self, cfg: &ModelConfig, mut each: impl FnMut(&mut Matrix<'a, W>, usize)) {
+        let whole = |m: &Matrix<'a, W>| m.rows;
+        let hd = cfg.head_dim();
+        let mut linear = |m: &mut Matrix<'a, W>, block: usize| each(m, block);
+        let w = &mut self.patch_embed.weight;
+        linear(w, whole(w));
+        for blk in self
+            .encoder
+            .iter_mut()
+            .chain(self.decoder.iter_mut())
+            .flatten()
+        {
+            linear(&mut blk.qkv.weight, hd);
+            for w in [
+                &mut blk.proj.weight,
+                &mut blk.fc1.weight,
+                &mut blk.fc2.weight,
+            ] {
+                linear(w, whole(w));
+            }
+        }
+        for w in self.merges.iter_mut().map(|m| &mut m.reduction) {
+            linear(w, whole(w));
+        }
+        for w in self.expands.iter_mut().map(|e| &mut e.expand) {
+            linear(w, whole(w));
+        }
+        for w in self.concats.iter_mut().map(|c| &mut c.weight) {
+            linear(w, whole(w));
+        }
+        linear(&mut self.up.expand, cfg.embed_dim as usize);
+    }
+}
+
+impl<'a> Network<'a, i8> {
+    /// [`PanelGroup`](crate::kernels::PanelGroup)s that [`Network::pack`] fills for `kernels`.
+    pub(crate) fn packed_groups(&self, cfg: &ModelConfig, kernels: &Kernels) -> usize {
+        let mut total = 0;
+        if kernels.packs_i8.is_some() {
+            let mut net = *self;
+            net.matrices_mut(cfg, |m, block| {
+                total += Panels::groups_for(m.rows, m.cols, block)
+            });
+        }
+        total
+    }
+
+    /// Packs every matrix for `kernels` into `store` (at least
+    /// [`Network::packed_groups`] long) and attaches the panels; a matrix that
+    /// the kernel cannot pack, or that `store` has no room left for, keeps its
+    /// rows as they are.
+    pub(crate) fn pack(
+        &mut self,
+        cfg: &ModelConfig,
+        kernels: &Kernels,
+        mut store: &'a mut [crate::kernels::PanelGroup],
+    ) {
+        let Some(pack) = kernels.packs_i8 else {
+            return;
+        };
+        self.matrices_mut(cfg, |m, block| {
+            let len = Panels::groups_for(m.rows, m.cols, block);
+            if store.len() < len {
+                return;
+            }
+            let (mine, rest) = core::mem::take(&mut store).split_at_mut(len);
+            store = rest;
+            if let Some(panels) = pack(m, block, mine) {
+                *m = m.with_panels(panels);
+            }
+        });
+    }
 }
 
 /// A module of the reference network, named as in its `state_dict`.
@@ -539,6 +624,7 @@ impl<'a, W: WeightElem> TensorSource<'a, W> for BlobSource<'a> {
             stride: cols,
             data,
             scales,
+            panels: None,
         })
     }
 

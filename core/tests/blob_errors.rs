@@ -17,6 +17,7 @@ use tfgrasp_core::blob::{
     BASE_ALIGN, DATA_ALIGN, FORMAT_VERSION, FORMAT_VERSION_1, MAGIC, MAX_HEADER_LEN,
 };
 use tfgrasp_core::config::{ConfigError, ModelConfig, MAP_PIXELS};
+use tfgrasp_core::kernels::{Kernels, PanelGroup};
 use tfgrasp_core::network::{tensor_specs, BlockPart, Module, Param, TensorName};
 use tfgrasp_core::points::{Stage, POINT_COUNT};
 use tfgrasp_core::postprocess::PostParams;
@@ -345,6 +346,36 @@ fn int8_only_builds_refuse_float_blobs() {
         } else {
             assert_eq!(loaded.err(), Some(BlobError::PrecisionNotBuilt(precision)));
         }
+    }
+}
+
+#[test]
+fn packing_refuses_a_store_shorter_than_the_model_names() {
+    let bytes = Parts::new(TINY, Precision::Int8).encode();
+    for kernels in Kernels::supported() {
+        let mut short = vec![PanelGroup::ZERO; 0];
+        let mut model = load(&bytes).unwrap();
+        let needed = model.packed_groups(&kernels);
+        assert_eq!(needed > 0, kernels.packs_i8.is_some(), "{}", kernels.name);
+        if needed == 0 {
+            assert_eq!(model.pack_weights(&kernels, &mut short), Ok(()));
+            continue;
+        }
+        short.resize(needed - 1, PanelGroup::ZERO);
+        assert_eq!(
+            model.pack_weights(&kernels, &mut short),
+            Err(EngineError::PanelStoreTooSmall {
+                needed,
+                found: needed - 1
+            })
+        );
+    }
+    if cfg!(feature = "float") {
+        let bytes = Parts::new(TINY, Precision::F32).encode();
+        let model = load(&bytes).unwrap();
+        assert!(Kernels::supported()
+            .iter()
+            .all(|k| model.packed_groups(k) == 0));
     }
 }
 

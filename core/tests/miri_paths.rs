@@ -94,6 +94,7 @@ fn portable_kernels_match_plain_sums() {
         stride: k,
         data: &w,
         scales: &[],
+        panels: None,
     };
     let mut out = vec![0.0f32; m * n];
     (Kernels::PORTABLE.f32)(&a, m, &mat, &mut out, false);
@@ -116,6 +117,7 @@ fn portable_kernels_match_plain_sums() {
         stride: k,
         data: &qw,
         scales: &w_scales,
+        panels: None,
     };
     (Kernels::PORTABLE.i8)(&qa, &a_scales, m, &qmat, &mut out, false);
     for i in 0..m {

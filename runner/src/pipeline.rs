@@ -14,8 +14,9 @@
 //! the 7 MB embed-48 model, so the model is built once and kept. The
 //! [`Detector`] therefore borrows its blob: [`Detector::new`] takes the bytes
 //! from the caller, and [`Detector::open`] reads a file and leaks the bytes
-//! into a `&'static` slice — one allocation per model per process, which a
-//! command-line run frees at exit anyway. The arena (the engine's working
+//! into a `&'static` slice, as it does the int8 weights it packs for the
+//! kernels' product (the same size as the blob's weights) — one allocation
+//! each per model per process, which a command-line run frees at exit anyway. The arena (the engine's working
 //! memory, [`tfgrasp_core::plan::MemoryPlan::working_bytes`]) is allocated
 //! once per detector and reused for every frame.
 
@@ -23,7 +24,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use tfgrasp_core::kernels::Kernels;
+use tfgrasp_core::kernels::{Kernels, PanelGroup};
 use tfgrasp_core::points::{Observer, Phase};
 use tfgrasp_core::postprocess::PostParams;
 use tfgrasp_core::preprocess::{Crop, DepthFrame, RgbFrame};
@@ -274,23 +275,27 @@ pub struct Detector<'b> {
 }
 
 impl Detector<'static> {
-    /// Reads a `.tfg` blob and builds a detector using [`best_kernels`].
+    /// Reads a `.tfg` blob and builds a detector using [`best_kernels`], with
+    /// the int8 weights packed for them where their product takes packed
+    /// panels ([`Detector::with_panels`]).
     ///
-    /// The blob's bytes are leaked (see the module docs): call this once per
-    /// model per process.
+    /// The blob's bytes and the packed weights are leaked (see the module
+    /// docs): call this once per model per process.
     pub fn open(path: &Path) -> Result<Self, DetectError> {
         let blob = AlignedBlob::read(path).map_err(|e| DetectError::ModelFile {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
         let blob: &'static AlignedBlob = Box::leak(Box::new(blob));
-        Self::new(blob.as_bytes())
+        let store = vec![PanelGroup::ZERO; Self::panel_groups(blob.as_bytes())?].leak();
+        Self::with_panels(blob.as_bytes(), store)
     }
 }
 
 impl<'b> Detector<'b> {
     /// A detector for the blob `bytes` (16-byte aligned, e.g.
-    /// [`AlignedBlob::as_bytes`]) using [`best_kernels`].
+    /// [`AlignedBlob::as_bytes`]) using [`best_kernels`] on the blob's rows as
+    /// they are.
     pub fn new(bytes: &'b [u8]) -> Result<Self, DetectError> {
         let model = Model::from_bytes(bytes).map_err(DetectError::Model)?;
         let arena = vec![0u8; model.plan().arena_bytes()];
@@ -299,6 +304,27 @@ impl<'b> Detector<'b> {
             arena,
             kernels: best_kernels(),
         })
+    }
+
+    /// [`PanelGroup`]s the weights of the blob `bytes` take packed for
+    /// [`best_kernels`] (0 where their int8 product reads the rows as stored).
+    pub fn panel_groups(bytes: &[u8]) -> Result<usize, DetectError> {
+        let model = Model::from_bytes(bytes).map_err(DetectError::Model)?;
+        Ok(model.packed_groups(&best_kernels()))
+    }
+
+    /// As [`Detector::new`], with the int8 weights packed once into `store`
+    /// ([`Detector::panel_groups`] long) for [`best_kernels`]' product, so
+    /// that no product packs them again. Other kernel sets
+    /// ([`Detector::set_kernels`]) read the blob's rows; every set gives the
+    /// same bits.
+    pub fn with_panels(bytes: &'b [u8], store: &'b mut [PanelGroup]) -> Result<Self, DetectError> {
+        let mut detector = Self::new(bytes)?;
+        detector
+            .model
+            .pack_weights(&detector.kernels, store)
+            .map_err(DetectError::Engine)?;
+        Ok(detector)
     }
 
     /// The model.

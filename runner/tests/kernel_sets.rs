@@ -8,6 +8,7 @@ use std::path::PathBuf;
 
 use tfgrasp::frame::load_depth;
 use tfgrasp::pipeline::{kernel_sets, DetectOptions, Detector, FrameResult};
+use tfgrasp_core::kernels::PanelGroup;
 use tfgrasp_core::{ModelConfig, Precision};
 use tfgrasp_host::blob::AlignedBlob;
 use tfgrasp_quantize::checkpoint::random::random_checkpoint;
@@ -54,7 +55,16 @@ fn assert_kernel_sets_agree(blob: &[u8], label: &str) {
         max_grasps: 64,
         ..DetectOptions::default()
     };
-    let mut detector = Detector::new(blob).expect("model");
+    // The weights packed for the fastest set's product where it takes packed
+    // panels; the other sets read the blob's rows.
+    let mut store = vec![PanelGroup::ZERO; Detector::panel_groups(blob).expect("model")];
+    let packs = kernel_sets().last().is_some_and(|k| k.packs_i8.is_some());
+    assert_eq!(
+        !store.is_empty(),
+        packs && label.contains("int8"),
+        "{label}: packed weights"
+    );
+    let mut detector = Detector::with_panels(blob, &mut store).expect("model");
     let sets = kernel_sets();
     println!(
         "{label}: kernel sets {:?}",
