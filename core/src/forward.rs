@@ -10,6 +10,7 @@
 //! [`Tokens`]: in int8 each token row carries its own scale, written when the
 //! row is stored, so in-place updates need no global rescaling.
 
+use crate::blob::Precision;
 use crate::config::{
     ExpandLayout, ModelConfig, BLOCKS_PER_STAGE, GRID, HEADS, IMAGE_SIZE, MAX_EMBED_DIM, MLP_RATIO,
     PATCH_SIZE, SHIFT, STAGES, WINDOW, WINDOW_TOKENS,
@@ -957,18 +958,36 @@ struct RowWidths {
     tile_in: usize,
 }
 
-/// Rows per block of the MLP, the patch merge and the patch expand:
-/// [`TILE_ROWS`], or with the AVX-512 VNNI kernels (which pack each weight
-/// panel once per product, so blocks of 8 rows repack a layer's weights
-/// every 8 tokens) as many whole tiles, up to [`WIDE_ROWS`], as the buffers
-/// hold at `widths`: f32 rows in the attention's `qkv` scratch (idle outside
-/// the attention), kernel input in `tile_out`. In int8 that is 32 rows in
-/// stage 0 and 16 in stage 1; the float precisions' kernel input does not
-/// fit, so they keep 8.
+/// Rows per block of the MLP, the patch merge and the patch expand, whose
+/// products reduce over `reductions`: [`TILE_ROWS`], or in int8, where the
+/// int8 kernel's passes over the weights ([`Kernels::i8_pass_rows`]) take
+/// the same rows at every one of them, the most rows up to it that are a
+/// whole number of passes (6 with the DSP kernel's 6-row passes, where 8
+/// would run as two 4-row passes); with the AVX-512 VNNI kernels
+/// (which pack each weight panel once per product, so blocks of 8 rows
+/// repack a layer's weights every 8 tokens) as many whole tiles, up to
+/// [`WIDE_ROWS`], as the buffers hold at `widths`: f32 rows in the
+/// attention's `qkv` scratch (idle outside the attention), kernel input in
+/// `tile_out`. In int8 that is 32 rows in stage 0 and 16 in stage 1; the
+/// float precisions' kernel input does not fit, so they keep 8.
 #[inline(always)]
-fn block_rows<N: Numerics>(kernels: &Kernels, bufs: &LayerBufs<'_, N>, widths: RowWidths) -> usize {
+fn block_rows<N: Numerics>(
+    kernels: &Kernels,
+    bufs: &LayerBufs<'_, N>,
+    widths: RowWidths,
+    reductions: &[usize],
+) -> usize {
     if !avx512_floats(kernels) {
-        return TILE_ROWS;
+        if N::PRECISION != Precision::Int8 {
+            return TILE_ROWS;
+        }
+        let mut passes = reductions.iter().map(|&k| kernels.i8_pass_rows(k));
+        let pass = passes.next().unwrap_or(TILE_ROWS);
+        return if pass <= TILE_ROWS && passes.all(|p| p == pass) {
+            TILE_ROWS - TILE_ROWS % pass
+        } else {
+            TILE_ROWS
+        };
     }
     let fits = |len: usize, width: usize| len.checked_div(width).unwrap_or(usize::MAX);
     let kernel_in = core::mem::size_of::<N::KernelIn>();
@@ -1020,7 +1039,7 @@ fn mlp<N: Numerics>(
         tile_out: dim,
         tile_in: dim,
     };
-    let block = block_rows(ctx.kernels, bufs, widths);
+    let block = block_rows(ctx.kernels, bufs, widths, &[dim, hidden]);
     let wide = block > TILE_ROWS;
     let mut start = 0;
     while start < tokens {
@@ -1131,7 +1150,7 @@ fn merge<N: Numerics>(
         tile_out_kernel: k,
         ..RowWidths::default()
     };
-    let block = block_rows(ctx.kernels, bufs, widths);
+    let block = block_rows(ctx.kernels, bufs, widths, &[k]);
     let mut start = 0;
     while start < tokens {
         let m = block.min(tokens - start);
@@ -1208,7 +1227,7 @@ fn expand<N: Numerics>(
         tile_out_kernel: dim,
         ..RowWidths::default()
     };
-    let block = block_rows(ctx.kernels, bufs, widths);
+    let block = block_rows(ctx.kernels, bufs, widths, &[dim]);
     let mut end = tokens;
     while end > 0 {
         let start = end.saturating_sub(block);

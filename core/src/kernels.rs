@@ -52,6 +52,9 @@ pub struct Kernels {
     pub i8: GemmI8,
     /// Which build of the forward pass's float steps runs with these kernels.
     float: FloatBuild,
+    /// Input rows per pass over the weights of the int8 kernel for a
+    /// reduction of `k` (see [`Kernels::i8_pass_rows`]).
+    i8_rows: fn(k: usize) -> usize,
 }
 
 /// A build of the forward pass's float steps (LayerNorm, quantisation,
@@ -90,11 +93,20 @@ impl Kernels {
         f16: gemm_f16_portable,
         i8: gemm_i8_portable,
         float: FloatBuild::Baseline,
+        i8_rows: |_| ROW_BLOCK,
     };
 
     /// The build of the forward pass's float steps that runs with these kernels.
     pub(crate) fn float_build(&self) -> FloatBuild {
         self.float
+    }
+
+    /// Input rows that the int8 kernel runs per pass over the weights for a
+    /// reduction of `k` (the same bits for any rows per call; a product of
+    /// `m` rows is cheapest when `m` is a multiple of these): 6 for the DSP
+    /// kernel up to `k` = 512, else 4.
+    pub(crate) fn i8_pass_rows(&self, k: usize) -> usize {
+        (self.i8_rows)(k)
     }
 }
 
@@ -935,21 +947,27 @@ mod arm_dsp {
     //! 16-bit lanes (`SXTB16 ..., ROR #8`: bytes 1 and 3), and `SMLAD` adds
     //! both lane products to an i32 accumulator.
     //!
-    //! A block is 4 input rows against one weight row. The 4 rows are
-    //! expanded once (per call, for all `n` weight rows) into a scratch of
-    //! 16-bit lanes, interleaved so that one pointer walks them: per 4
-    //! reduction steps (a "quad"), row `r`'s even lanes `(a0, a2)` then its
-    //! odd lanes `(a1, a3)`, rows 0..4 in turn. The inner loop per quad is
-    //! one weight load and its two `SXTB16`, two 4-register `LDM`s of the
-    //! expanded rows and 8 `SMLAD`: 13 instructions for 16 multiply-adds,
-    //! in 12 registers; four quads an iteration, whose end test (the rows
-    //! pointer against r6) takes 2 more (r6 and r7, the next sum's address,
-    //! are saved around the loop; the rest of its state lives on the stack),
-    //! and each weight row's first quad starts the sums with `SMUAD`.
-    //! One assembly call runs up to 64 weight rows and stores their i32 sums;
-    //! the f32 epilogue (`sum * (row scale * weight scale)`, as the portable
-    //! kernel) runs over those, two columns at a time. Reductions that are not a multiple of 8 (none in the
-    //! TF-Grasp family) or longer than the scratch run the portable kernel.
+    //! A block is 6 input rows (4 where the scratch does not hold 6, and for
+    //! the rows left over, see [`next_rows`]) against one weight row. The
+    //! rows are expanded once (per call, for all `n` weight rows) into a
+    //! scratch of 16-bit lanes, interleaved so that one pointer walks them:
+    //! per 4 reduction steps (a "quad"), row `r`'s even lanes `(a0, a2)` then
+    //! its odd lanes `(a1, a3)`, rows in turn. The inner loop per quad is one
+    //! weight load and its two `SXTB16`, one 4-register `LDM` of the expanded
+    //! rows per 2 rows and 2 `SMLAD` per row: 18 instructions for 24
+    //! multiply-adds in a 6-row block, in all 14 registers (13 for 16 in a
+    //! 4-row block, in 12). Each weight row's first quad starts the sums
+    //! with `SMUAD`, then a computed jump enters a loop of eight quads where
+    //! the rest (an odd number) leaves a whole number of iterations; the
+    //! loop's end test (the rows pointer against the rows' end) takes 2
+    //! instructions in a 4-row block and 3 in a 6-row one (the end loaded
+    //! from the stack into a rows register, free at that point). r6 and r7
+    //! are saved around the loop. One assembly call runs up to
+    //! 64 weight rows and stores their i32 sums; the f32 epilogue (`sum *
+    //! (row scale * weight scale)`, as the portable kernel) runs over those,
+    //! two columns at a time. Reductions that are not a multiple of 8 (none
+    //! in the TF-Grasp family) or longer than the scratch run the portable
+    //! kernel.
     //!
     //! The sums are exact in i32 (|k x 127 x 127| < 2^31 for every k below
     //! 2^17), so the results equal the portable kernel's bit for bit.
@@ -957,15 +975,43 @@ mod arm_dsp {
     use super::*;
     use core::mem::MaybeUninit;
 
-    /// Input rows of a block.
+    /// Input rows of a narrow block.
     const ROWS: usize = 4;
-    /// Scratch words per quad: even and odd lanes of each of the 4 rows.
-    const QUAD_WORDS: usize = 2 * ROWS;
-    /// Longest reduction the stack scratch holds: embed 24's widest (its
-    /// deepest MLP's hidden layer, 768). Longer ones run the portable kernel.
+    /// Input rows of a wide block.
+    const WIDE: usize = 6;
+    /// Longest reduction the stack scratch holds in 4-row blocks: embed 24's
+    /// widest (its deepest MLP's hidden layer, 768). Longer ones run the
+    /// portable kernel.
     const MAX_K: usize = 768;
+    /// Words of the stack scratch: 4 rows' quads up to [`MAX_K`].
+    const SCRATCH: usize = MAX_K / 4 * 2 * ROWS;
+    /// Longest reduction of a 6-row block in the same scratch (512).
+    const WIDE_MAX_K: usize = SCRATCH / (2 * WIDE) * 4;
     /// Weight rows per call of the assembly loop.
     const COLS: usize = 64;
+
+    /// Rows per pass over the weights for a reduction of `k`: 6 where the
+    /// DSP kernel runs 6-row blocks, else 4.
+    pub(super) fn pass_rows(k: usize) -> usize {
+        if k.is_multiple_of(8) && (8..=WIDE_MAX_K).contains(&k) {
+            WIDE
+        } else {
+            ROWS
+        }
+    }
+
+    /// Rows of the next block with `rest` rows left: 6 (the last block
+    /// padded from 5) while that is cheaper, else 4 (the last padded): a
+    /// 6-row block costs 0.75 instructions a multiply-add, a 4-row one
+    /// 0.8125, so 7 or 8 rows run as two 4-row blocks (8 rows' worth at
+    /// 0.8125 against 6 + 4 at 0.75 and 0.8125) and 3 or 4 as one.
+    fn next_rows(rest: usize, wide: bool) -> usize {
+        if wide && (rest >= 9 || rest == 5 || rest == 6) {
+            WIDE.min(rest)
+        } else {
+            ROWS.min(rest)
+        }
+    }
 
     /// The DSP instructions, as inline assembly.
     #[cfg(tfgrasp_arm_dsp)]
@@ -997,62 +1043,118 @@ mod arm_dsp {
             r
         }
 
-        /// One quad of the block's inner loop (see [`dot4`]): c0..c3 are
-        /// r0..r3, the expanded rows (pointer r4) come through r8..r11, the
-        /// weight word (pointer r5) through lr, its even lanes r12.
-        macro_rules! quad {
+        /// The weight word of a quad: loaded (pointer r5) into lr, its even
+        /// lanes into r12, its odd lanes into lr; and the first 4 expanded
+        /// words (pointer r4) into r8..r11.
+        macro_rules! weights {
             () => {
                 concat!(
                     "ldr lr, [r5], #4\n",
                     "ldm r4!, {{r8, r9, r10, r11}}\n",
                     "sxtb16 r12, lr\n",
                     "sxtb16 lr, lr, ror #8\n",
-                    "smlad r0, r8, r12, r0\n",
-                    "smlad r0, r9, lr, r0\n",
-                    "smlad r1, r10, r12, r1\n",
-                    "smlad r1, r11, lr, r1\n",
-                    "ldm r4!, {{r8, r9, r10, r11}}\n",
-                    "smlad r2, r8, r12, r2\n",
-                    "smlad r2, r9, lr, r2\n",
-                    "smlad r3, r10, r12, r3\n",
-                    "smlad r3, r11, lr, r3\n",
                 )
             };
         }
 
-        /// The first quad of a weight row: [`quad`] with `SMUAD` (the dual
-        /// product without an accumulator) starting each sum, so that the
-        /// sums need no zeroing.
-        macro_rules! quad_first {
-            () => {
+        /// Two rows of a quad: the expanded words in r8..r11 (row `c0`'s even
+        /// and odd lanes, then row `c1`'s) times the weight's lanes into
+        /// sums `c0` and `c1`, with `SMUAD` starting them (`smuad`) or
+        /// `SMLAD` adding to them (`smlad`).
+        macro_rules! rows {
+            (smlad, $c0:literal, $c1:literal) => {
                 concat!(
-                    "ldr lr, [r5], #4\n",
-                    "ldm r4!, {{r8, r9, r10, r11}}\n",
-                    "sxtb16 r12, lr\n",
-                    "sxtb16 lr, lr, ror #8\n",
-                    "smuad r0, r8, r12\n",
-                    "smlad r0, r9, lr, r0\n",
-                    "smuad r1, r10, r12\n",
-                    "smlad r1, r11, lr, r1\n",
-                    "ldm r4!, {{r8, r9, r10, r11}}\n",
-                    "smuad r2, r8, r12\n",
-                    "smlad r2, r9, lr, r2\n",
-                    "smuad r3, r10, r12\n",
-                    "smlad r3, r11, lr, r3\n",
+                    "smlad ",
+                    $c0,
+                    ", r8, r12, ",
+                    $c0,
+                    "\n",
+                    "smlad ",
+                    $c0,
+                    ", r9, lr, ",
+                    $c0,
+                    "\n",
+                    "smlad ",
+                    $c1,
+                    ", r10, r12, ",
+                    $c1,
+                    "\n",
+                    "smlad ",
+                    $c1,
+                    ", r11, lr, ",
+                    $c1,
+                    "\n",
+                )
+            };
+            (smuad, $c0:literal, $c1:literal) => {
+                concat!(
+                    "smuad ",
+                    $c0,
+                    ", r8, r12\n",
+                    "smlad ",
+                    $c0,
+                    ", r9, lr, ",
+                    $c0,
+                    "\n",
+                    "smuad ",
+                    $c1,
+                    ", r10, r12\n",
+                    "smlad ",
+                    $c1,
+                    ", r11, lr, ",
+                    $c1,
+                    "\n",
+                )
+            };
+        }
+
+        /// The next 4 expanded words into r8..r11.
+        macro_rules! next_words {
+            () => {
+                "ldm r4!, {{r8, r9, r10, r11}}\n"
+            };
+        }
+
+        /// One quad of a 4-row block (see [`dot4`]): sums r0..r3, 13
+        /// instructions; `smuad` for a weight row's first quad, so that the
+        /// sums need no zeroing.
+        macro_rules! quad4 {
+            ($op:ident) => {
+                concat!(
+                    weights!(),
+                    rows!($op, "r0", "r1"),
+                    next_words!(),
+                    rows!($op, "r2", "r3"),
+                )
+            };
+        }
+
+        /// One quad of a 6-row block (see [`dot6`]): sums r0..r3, r6, r7,
+        /// 18 instructions.
+        macro_rules! quad6 {
+            ($op:ident) => {
+                concat!(
+                    weights!(),
+                    rows!($op, "r0", "r1"),
+                    next_words!(),
+                    rows!($op, "r2", "r3"),
+                    next_words!(),
+                    rows!($op, "r6", "r7"),
                 )
             };
         }
 
         /// Expands rows `p0` and `p0 + k` (bytes) for `quads` quads into
-        /// words `4 * q..4 * q + 4` of every 8 at `out`: row 0's even and odd
-        /// lanes, then row 1's (see [`super::expand`]). Two quads an iteration.
+        /// words `4 * q..4 * q + 4` of every `step / 4` at `out`: row 0's
+        /// even and odd lanes, then row 1's (see [`super::expand`]). Two
+        /// quads an iteration.
         ///
         /// # Safety
         /// `quads` is even and at least 2; the `4 * quads` bytes from `p0`
-        /// and from `p0 + k` (any alignment) are readable, `8 * quads` words
-        /// at `out` writable.
+        /// and from `p0 + k` (any alignment) are readable, the words
+        /// `step / 4 * q + 0..4` at `out` for every quad `q` writable.
         #[inline(always)]
-        pub unsafe fn expand2(p0: *const i8, k: usize, quads: usize, out: *mut u32) {
+        pub unsafe fn expand2(p0: *const i8, k: usize, quads: usize, step: usize, out: *mut u32) {
             // SAFETY: the caller guarantees the reads and writes; the loop
             // ends (n falls by 2 from an even count >= 2). r0-r3 are
             // declared clobbered; no stack use.
@@ -1072,15 +1174,16 @@ mod arm_dsp {
                     "sxtb16 r0, r0",
                     "sxtb16 r3, r2, ror #8",
                     "sxtb16 r2, r2",
-                    "add {o}, {o}, #32",
+                    "add {o}, {o}, {st}",
                     "stm {o}, {{r0, r1, r2, r3}}",
-                    "add {o}, {o}, #32",
+                    "add {o}, {o}, {st}",
                     "subs {n}, {n}, #2",
                     "bne 2b",
                     p0 = inout(reg) p0 => _,
                     p1 = inout(reg) p0.add(k) => _,
                     o = inout(reg) out => _,
                     n = inout(reg) quads => _,
+                    st = in(reg) step,
                     out("r0") _,
                     out("r1") _,
                     out("r2") _,
@@ -1092,18 +1195,42 @@ mod arm_dsp {
 
         /// For each of `cols` weight rows (the first at `w`, the next
         /// `4 * quads + skip` bytes further), the dot products of its first
-        /// `4 * quads` int8 values with the 4 expanded rows at `a`, into
-        /// `sums` (4 per weight row). A weight row's first quad starts the
-        /// sums ([`quad_first`]), the other `quads - 1` (odd) run four an
-        /// iteration, the first iteration entered at its second quad (`quads`
-        /// a multiple of 4) or its last.
+        /// `4 * quads` int8 values with the `R` (4 or 6) expanded rows at
+        /// `a`, into `sums` (`R` per weight row).
+        ///
+        /// # Safety
+        /// As [`dot4`] and [`dot6`].
+        #[inline(always)]
+        pub unsafe fn dot<const R: usize>(
+            a: *const u32,
+            w: *const i8,
+            quads: usize,
+            skip: usize,
+            cols: usize,
+            sums: *mut [i32; R],
+        ) {
+            // SAFETY: the caller's guarantees, for the kernel of R rows.
+            unsafe {
+                if R == super::WIDE {
+                    dot6(a, w, quads, skip, cols, sums.cast())
+                } else {
+                    dot4(a, w, quads, skip, cols, sums.cast())
+                }
+            }
+        }
+
+        /// [`dot`] for 4 rows. A weight row's first quad starts the sums
+        /// ([`quad4`] with `smuad`), the other `quads - 1` (odd) run eight
+        /// an iteration, the first iteration entered at its quad `8 -
+        /// (quads - 1) % 8` (a computed jump: every instruction of a quad
+        /// has a 32-bit encoding, so a quad is 52 bytes).
         ///
         /// # Safety
         /// `quads` is even and at least 2, `cols >= 1`; `a` (`8 * quads`
         /// words) and the `cols` weight rows (any alignment) are readable,
         /// `sums` (`cols` entries) writable.
         #[inline(always)]
-        pub unsafe fn dot4(
+        unsafe fn dot4(
             a: *const u32,
             w: *const i8,
             quads: usize,
@@ -1119,14 +1246,14 @@ mod arm_dsp {
             // bytes, so 24 with r6/r7 and 8-byte aligned as the AAPCS wants)
             // holds
             //   [sp] the rows' start, [sp+4] skip, [sp+8] the end of the
-            //   weight rows (w + cols * (4 * quads + skip)), [sp+12] whether
-            //   quads is 2 more than a multiple of 4,
-            // and is popped before the end. The loads, SXTB16, SMUAD and
-            // SMLAD of `quad_first` leave the flags of the entry's CMP. Each
-            // loop ends: the rows pointer advances 32 bytes a quad from its
-            // start, one quad and then one or three (quads - 1 being odd),
-            // then four at a time, landing on its end; the weight pointer
-            // advances one row a column up to its end.
+            //   weight rows (w + cols * (4 * quads + skip)), [sp+12] the
+            //   entry into the loop (`MOV PC` ignores bit 0),
+            // and is popped before the end. Each loop ends: the rows pointer
+            // advances 32 bytes a quad from its start, one quad, then
+            // (quads - 1) % 8 (odd, so 1 to 7) from the entry, then eight at
+            // a time, landing on its end; the weight pointer advances one row
+            // a column up to its end. No instruction between the labels 1
+            // and 2 below has a 16-bit encoding.
             // r0..r3 (the sums), r8..r11 (the rows), r12 and lr (the weight
             // word) are declared clobbered; r4 and r5 are the two pointers.
             unsafe {
@@ -1138,33 +1265,129 @@ mod arm_dsp {
                     "add r12, r3, r0, lsl #2",
                     "mla r12, r12, r1, r5",
                     "str r12, [sp, #8]",
-                    "and r0, r0, #2",
+                    "sub r0, r0, #1",
+                    "and r0, r0, #7",
+                    "rsb r0, r0, #8",
+                    "mov r12, #52",
+                    "mul r0, r0, r12",
+                    "adr r12, 1f",
+                    "add r0, r0, r12",
                     "str r0, [sp, #12]",
                     "str r4, [sp]",
                     "str r3, [sp, #4]",
                     "3:",
+                    quad4!(smuad),
                     "ldr lr, [sp, #12]",
-                    "cmp lr, #0",
-                    quad_first!(),
-                    "bne 7f",
-                    "b 6f",
+                    "mov pc, lr",
                     "1:",
-                    quad!(),
-                    "6:",
-                    quad!(),
-                    quad!(),
-                    "7:",
-                    quad!(),
+                    quad4!(smlad),
+                    quad4!(smlad),
+                    quad4!(smlad),
+                    quad4!(smlad),
+                    quad4!(smlad),
+                    quad4!(smlad),
+                    quad4!(smlad),
+                    quad4!(smlad),
+                    "2:",
                     "cmp r4, r6",
                     "bne 1b",
                     "stm r7!, {{r0, r1, r2, r3}}",
-                    "ldr lr, [sp, #4]",
-                    "add r5, r5, lr",
-                    "ldr r4, [sp]",
-                    "ldr lr, [sp, #8]",
+                    "ldm sp, {{r4, r12, lr}}",
+                    "add r5, r5, r12",
                     "cmp r5, lr",
                     "bne 3b",
                     "add sp, sp, #16",
+                    "pop {{r6, r7}}",
+                    inout("r4") a => _,
+                    inout("r5") w => _,
+                    out("r12") _,
+                    out("lr") _,
+                    inout("r0") quads => _,
+                    inout("r1") cols => _,
+                    inout("r2") sums => _,
+                    inout("r3") skip => _,
+                    out("r8") _,
+                    out("r9") _,
+                    out("r10") _,
+                    out("r11") _,
+                );
+            }
+        }
+
+        /// [`dot`] for 6 rows, as [`dot4`] with [`quad6`] (sums r0..r3, r6,
+        /// r7; 72 bytes a quad).
+        ///
+        /// # Safety
+        /// As [`dot4`], with `12 * quads` words at `a` and `sums` entries of 6.
+        #[inline(always)]
+        unsafe fn dot6(
+            a: *const u32,
+            w: *const i8,
+            quads: usize,
+            skip: usize,
+            cols: usize,
+            sums: *mut [i32; 6],
+        ) {
+            // SAFETY: the caller guarantees the reads and writes. As in
+            // `dot4`, every operand names its register and r6 and r7 are
+            // pushed and popped around the loops; here both hold sums, and
+            // every other register is taken, so the loop state lives in the
+            // stack frame below them (24 bytes, so 32 with r6/r7 and 8-byte
+            // aligned as the AAPCS wants):
+            //   [sp] the rows' start, [sp+4] skip, [sp+8] the end of the
+            //   weight rows, [sp+12] the entry into the loop, [sp+16] the
+            //   end of the rows (a + 48 * quads), [sp+20] the next sums,
+            // read into r8 and r9 (free between quads) for the jump, the end
+            // tests and the stores; it is popped before the end. The loops
+            // end as in `dot4`, the rows pointer advancing 48 bytes a quad.
+            // r0..r3 (sums), r8..r11 (the rows), r12 and lr (the weight
+            // word) are declared clobbered; r4 and r5 are the two pointers.
+            unsafe {
+                asm!(
+                    "push {{r6, r7}}",
+                    "sub sp, sp, #24",
+                    "add r12, r0, r0, lsl #1",
+                    "add r12, r4, r12, lsl #4",
+                    "str r12, [sp, #16]",
+                    "str r2, [sp, #20]",
+                    "add r12, r3, r0, lsl #2",
+                    "mla r12, r12, r1, r5",
+                    "str r12, [sp, #8]",
+                    "sub r0, r0, #1",
+                    "and r0, r0, #7",
+                    "rsb r0, r0, #8",
+                    "mov r12, #72",
+                    "mul r0, r0, r12",
+                    "adr r12, 1f",
+                    "add r0, r0, r12",
+                    "str r0, [sp, #12]",
+                    "str r4, [sp]",
+                    "str r3, [sp, #4]",
+                    "3:",
+                    quad6!(smuad),
+                    "ldr r8, [sp, #12]",
+                    "mov pc, r8",
+                    "1:",
+                    quad6!(smlad),
+                    quad6!(smlad),
+                    quad6!(smlad),
+                    quad6!(smlad),
+                    quad6!(smlad),
+                    quad6!(smlad),
+                    quad6!(smlad),
+                    quad6!(smlad),
+                    "2:",
+                    "ldr r8, [sp, #16]",
+                    "cmp r4, r8",
+                    "bne 1b",
+                    "ldr r8, [sp, #20]",
+                    "stm r8!, {{r0, r1, r2, r3, r6, r7}}",
+                    "str r8, [sp, #20]",
+                    "ldm sp, {{r4, r8, r9}}",
+                    "add r5, r5, r8",
+                    "cmp r5, r9",
+                    "bne 3b",
+                    "add sp, sp, #24",
                     "pop {{r6, r7}}",
                     inout("r4") a => _,
                     inout("r5") w => _,
@@ -1212,39 +1435,39 @@ mod arm_dsp {
         ///
         /// # Safety
         /// As the assembly version.
-        pub unsafe fn expand2(p0: *const i8, k: usize, quads: usize, out: *mut u32) {
+        pub unsafe fn expand2(p0: *const i8, k: usize, quads: usize, step: usize, out: *mut u32) {
             for q in 0..quads {
                 for r in 0..2 {
                     // SAFETY: within the ranges the caller guarantees.
                     unsafe {
                         let x = u32::from_le(p0.add(r * k + 4 * q).cast::<u32>().read_unaligned());
-                        *out.add(8 * q + 2 * r) = sxtb16(x);
-                        *out.add(8 * q + 2 * r + 1) = sxtb16_ror8(x);
+                        *out.add(step / 4 * q + 2 * r) = sxtb16(x);
+                        *out.add(step / 4 * q + 2 * r + 1) = sxtb16_ror8(x);
                     }
                 }
             }
         }
 
-        /// The assembly loop's arithmetic, in its order.
+        /// The assembly loops' arithmetic, in their order.
         ///
         /// # Safety
         /// As the assembly version.
-        pub unsafe fn dot4(
+        pub unsafe fn dot<const R: usize>(
             a: *const u32,
             mut w: *const i8,
             quads: usize,
             skip: usize,
             cols: usize,
-            sums: *mut [i32; 4],
+            sums: *mut [i32; R],
         ) {
             for j in 0..cols {
-                let mut c = [0i32; 4];
+                let mut c = [0i32; R];
                 for q in 0..quads {
                     // SAFETY: within the ranges the caller guarantees.
                     let (x, g) = unsafe {
                         (
                             u32::from_le(w.cast::<u32>().read_unaligned()),
-                            core::slice::from_raw_parts(a.add(8 * q), 8),
+                            core::slice::from_raw_parts(a.add(2 * R * q), 2 * R),
                         )
                     };
                     // SAFETY: as above (one past the row at most).
@@ -1268,34 +1491,41 @@ mod arm_dsp {
     pub(super) use insn::{sxtb16, sxtb16_ror8};
 
     /// Writes the expanded, interleaved form of `rows` rows of `a` (each `k`
-    /// long; the missing ones of a block as zeros) for `quads` quads: every
-    /// word of `scratch[..quads * QUAD_WORDS]`.
+    /// long; the missing ones of an `R`-row block as zeros) for `quads`
+    /// quads: every word of `scratch[..quads * 2 * R]`.
     #[inline(never)]
-    fn expand(a: &[i8], k: usize, rows: usize, quads: usize, scratch: &mut [MaybeUninit<u32>]) {
-        let full = rows == ROWS
+    fn expand<const R: usize>(
+        a: &[i8],
+        k: usize,
+        rows: usize,
+        quads: usize,
+        scratch: &mut [MaybeUninit<u32>],
+    ) {
+        let full = rows == R
             && quads >= 2
             && quads.is_multiple_of(2)
             && 4 * quads <= k
-            && a.len() >= (ROWS - 1) * k + 4 * quads
-            && scratch.len() >= quads * QUAD_WORDS;
+            && a.len() >= (R - 1) * k + 4 * quads
+            && scratch.len() >= quads * 2 * R;
         if full {
-            for pair in 0..ROWS / 2 {
+            for pair in 0..R / 2 {
                 // SAFETY: quads is even and >= 2; rows 2 * pair and
                 // 2 * pair + 1 of `a` hold 4 * quads bytes from their start
-                // (checked above), and the scratch holds 8 * quads words from
-                // word 4 * pair's block (words 4 * pair + 8 * q + 0..4).
+                // (checked above), and the scratch holds 2 * R * quads words
+                // from word 4 * pair's block (words 4 * pair + 2 * R * q + 0..4).
                 unsafe {
                     insn::expand2(
                         a.as_ptr().add(2 * pair * k),
                         k,
                         quads,
+                        8 * R,
                         scratch.as_mut_ptr().add(4 * pair).cast::<u32>(),
                     )
                 };
             }
             return;
         }
-        for r in 0..ROWS {
+        for r in 0..R {
             let row = if r < rows {
                 &a[r * k..][..4 * quads]
             } else {
@@ -1310,105 +1540,256 @@ mod arm_dsp {
                     }
                     None => (0, 0),
                 };
-                scratch[q * QUAD_WORDS + 2 * r] = MaybeUninit::new(even);
-                scratch[q * QUAD_WORDS + 2 * r + 1] = MaybeUninit::new(odd);
+                scratch[q * 2 * R + 2 * r] = MaybeUninit::new(even);
+                scratch[q * 2 * R + 2 * r + 1] = MaybeUninit::new(odd);
             }
         }
     }
 
-    /// The f32 epilogue of a block of 4 rows: `out[r * n + j] (+)= sums[j][r]
-    /// as f32 * (sr[r] * ws[j])` for the `sums.len()` columns `j` (the
-    /// portable kernel's operations; on a hard-float target as assembly, 4
-    /// rows by 2 columns an iteration: one `VLDM` of the 8 sums and one of
-    /// the 2 weight scales, 8 `VCVT`, 16 `VMUL`, one 2-float `VSTM` a row; an
+    /// The f32 epilogue of a block of `R` (4 or 6) rows: `out[r * n + j]
+    /// (+)= sums[j][r] as f32 * (sr[r] * ws[j])` for the `sums.len()` columns
+    /// `j` (the portable kernel's operations; on a hard-float target as
+    /// assembly, [`columns4`] or [`columns6`], two columns an iteration; an
     /// odd last column as the portable loop). Not inlined (flash).
     #[inline(never)]
-    fn epilogue4(
-        sums: &[[i32; ROWS]],
+    fn epilogue<const R: usize>(
+        sums: &[[i32; R]],
         ws: &[f32],
-        sr: [f32; ROWS],
+        sr: [f32; R],
         out: &mut [f32],
         n: usize,
         acc: bool,
     ) {
+        const { assert!(R == ROWS || R == WIDE) };
         let cols = sums.len().min(ws.len());
         #[allow(unused_mut)]
         let mut done = 0;
         #[cfg(tfgrasp_arm_fpu)]
-        if cols >= 2 && out.len() >= (ROWS - 1) * n + cols {
-            let o = out.as_mut_ptr();
-            macro_rules! columns {
-                ($($acc:literal)?) => {
-                    // SAFETY: `cols / 2 >= 1` column pairs: sums[..cols] (4
-                    // i32 each) and ws[..cols] are readable, out[r * n..][..cols]
-                    // for r < 4 writable (checked above); sr is 4 floats on the
-                    // stack. d0-d13 are declared clobbered; no stack use.
-                    unsafe {
-                        core::arch::asm!(
-                            "vldm {sr}, {{s16-s19}}",
-                            "2:",
-                            "vldmia {d}!, {{s0-s7}}",
-                            "vldmia {w}!, {{s8-s9}}",
-                            "vcvt.f32.s32 s0, s0",
-                            "vcvt.f32.s32 s1, s1",
-                            "vcvt.f32.s32 s2, s2",
-                            "vcvt.f32.s32 s3, s3",
-                            "vcvt.f32.s32 s4, s4",
-                            "vcvt.f32.s32 s5, s5",
-                            "vcvt.f32.s32 s6, s6",
-                            "vcvt.f32.s32 s7, s7",
-                            "vmul.f32 s10, s16, s8",
-                            "vmul.f32 s11, s16, s9",
-                            "vmul.f32 s12, s17, s8",
-                            "vmul.f32 s13, s17, s9",
-                            "vmul.f32 s20, s0, s10",
-                            "vmul.f32 s21, s4, s11",
-                            "vmul.f32 s22, s1, s12",
-                            "vmul.f32 s23, s5, s13",
-                            "vmul.f32 s10, s18, s8",
-                            "vmul.f32 s11, s18, s9",
-                            "vmul.f32 s12, s19, s8",
-                            "vmul.f32 s13, s19, s9",
-                            "vmul.f32 s24, s2, s10",
-                            "vmul.f32 s25, s6, s11",
-                            "vmul.f32 s26, s3, s12",
-                            "vmul.f32 s27, s7, s13",
-                            $($acc,)?
-                            "vstmia {o0}!, {{s20-s21}}",
-                            "vstmia {o1}!, {{s22-s23}}",
-                            "vstmia {o2}!, {{s24-s25}}",
-                            "vstmia {o3}!, {{s26-s27}}",
-                            "subs {n}, {n}, #1",
-                            "bne 2b",
-                            sr = in(reg) sr.as_ptr(),
-                            d = inout(reg) sums.as_ptr() => _,
-                            w = inout(reg) ws.as_ptr() => _,
-                            o0 = inout(reg) o => _,
-                            o1 = inout(reg) o.add(n) => _,
-                            o2 = inout(reg) o.add(2 * n) => _,
-                            o3 = inout(reg) o.add(3 * n) => _,
-                            n = inout(reg) cols / 2 => _,
-                            out("d0") _, out("d1") _, out("d2") _, out("d3") _,
-                            out("d4") _, out("d5") _, out("d6") _, out("d7") _,
-                            out("d8") _, out("d9") _, out("d10") _, out("d11") _,
-                            out("d12") _, out("d13") _,
-                            options(nostack),
-                        );
-                    }
-                };
-            }
-            if acc {
-                columns!(
-                    "vldm {o0}, {{s0-s1}}\nvldm {o1}, {{s2-s3}}\nvldm {o2}, {{s4-s5}}\nvldm {o3}, {{s6-s7}}\nvadd.f32 s20, s0, s20\nvadd.f32 s21, s1, s21\nvadd.f32 s22, s2, s22\nvadd.f32 s23, s3, s23\nvadd.f32 s24, s4, s24\nvadd.f32 s25, s5, s25\nvadd.f32 s26, s6, s26\nvadd.f32 s27, s7, s27"
-                );
-            } else {
-                columns!();
+        if cols >= 2 && out.len() >= (R - 1) * n + cols {
+            let (d, w, s, o) = (
+                sums.as_ptr().cast(),
+                ws.as_ptr(),
+                sr.as_ptr(),
+                out.as_mut_ptr(),
+            );
+            // SAFETY: `cols / 2 >= 1` column pairs: sums[..cols] (R i32 each)
+            // and ws[..cols] are readable, out[r * n..][..cols] for r < R
+            // writable (checked above); sr is R floats.
+            unsafe {
+                if R == WIDE {
+                    columns6(d, w, s, o, n, cols / 2, acc)
+                } else {
+                    columns4(d, w, s, o, n, cols / 2, acc)
+                }
             }
             done = cols & !1;
         }
-        for (r, sr) in sr.into_iter().enumerate() {
-            let o = &mut out[r * n..][done..cols];
-            for ((o, d), ws) in o.iter_mut().zip(&sums[done..cols]).zip(&ws[done..cols]) {
+        epilogue_rows(
+            &sums[done..cols],
+            &ws[done..cols],
+            &sr,
+            &mut out[done..],
+            n,
+            acc,
+        );
+    }
+
+    /// The epilogue of 4 rows by 2 columns an iteration for `pairs` column
+    /// pairs: one `VLDM` of the 8 sums and one of the 2 weight scales, 8
+    /// `VCVT`, 16 `VMUL`, one 2-float `VSTM` a row (and where it
+    /// accumulates, one 2-float `VLDM` and 2 `VADD`).
+    ///
+    /// # Safety
+    /// `pairs >= 1`; `8 * pairs` i32 at `d`, `2 * pairs` floats at `w` and 4
+    /// at `sr` readable, `2 * pairs` floats at `o + r * n` for `r < 4`
+    /// writable (and readable where `acc`).
+    #[cfg(tfgrasp_arm_fpu)]
+    #[inline(always)]
+    unsafe fn columns4(
+        d: *const i32,
+        w: *const f32,
+        sr: *const f32,
+        o: *mut f32,
+        n: usize,
+        pairs: usize,
+        acc: bool,
+    ) {
+        macro_rules! columns {
+            ($($acc:literal)?) => {
+                // SAFETY: the caller guarantees the reads and writes.
+                // d0-d13 are declared clobbered; no stack use.
+                unsafe {
+                    core::arch::asm!(
+                        "vldm {sr}, {{s16-s19}}",
+                        "2:",
+                        "vldmia {d}!, {{s0-s7}}",
+                        "vldmia {w}!, {{s8-s9}}",
+                        "vcvt.f32.s32 s0, s0",
+                        "vcvt.f32.s32 s1, s1",
+                        "vcvt.f32.s32 s2, s2",
+                        "vcvt.f32.s32 s3, s3",
+                        "vcvt.f32.s32 s4, s4",
+                        "vcvt.f32.s32 s5, s5",
+                        "vcvt.f32.s32 s6, s6",
+                        "vcvt.f32.s32 s7, s7",
+                        "vmul.f32 s10, s16, s8",
+                        "vmul.f32 s11, s16, s9",
+                        "vmul.f32 s12, s17, s8",
+                        "vmul.f32 s13, s17, s9",
+                        "vmul.f32 s20, s0, s10",
+                        "vmul.f32 s21, s4, s11",
+                        "vmul.f32 s22, s1, s12",
+                        "vmul.f32 s23, s5, s13",
+                        "vmul.f32 s10, s18, s8",
+                        "vmul.f32 s11, s18, s9",
+                        "vmul.f32 s12, s19, s8",
+                        "vmul.f32 s13, s19, s9",
+                        "vmul.f32 s24, s2, s10",
+                        "vmul.f32 s25, s6, s11",
+                        "vmul.f32 s26, s3, s12",
+                        "vmul.f32 s27, s7, s13",
+                        $($acc,)?
+                        "vstmia {o0}!, {{s20-s21}}",
+                        "vstmia {o1}!, {{s22-s23}}",
+                        "vstmia {o2}!, {{s24-s25}}",
+                        "vstmia {o3}!, {{s26-s27}}",
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        sr = in(reg) sr,
+                        d = inout(reg) d => _,
+                        w = inout(reg) w => _,
+                        o0 = inout(reg) o => _,
+                        o1 = inout(reg) o.add(n) => _,
+                        o2 = inout(reg) o.add(2 * n) => _,
+                        o3 = inout(reg) o.add(3 * n) => _,
+                        n = inout(reg) pairs => _,
+                        out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                        out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                        out("d8") _, out("d9") _, out("d10") _, out("d11") _,
+                        out("d12") _, out("d13") _,
+                        options(nostack),
+                    );
+                }
+            };
+        }
+        if acc {
+            columns!(
+                "vldm {o0}, {{s0-s1}}\nvldm {o1}, {{s2-s3}}\nvldm {o2}, {{s4-s5}}\nvldm {o3}, {{s6-s7}}\nvadd.f32 s20, s0, s20\nvadd.f32 s21, s1, s21\nvadd.f32 s22, s2, s22\nvadd.f32 s23, s3, s23\nvadd.f32 s24, s4, s24\nvadd.f32 s25, s5, s25\nvadd.f32 s26, s6, s26\nvadd.f32 s27, s7, s27"
+            );
+        } else {
+            columns!();
+        }
+    }
+
+    /// The epilogue of 6 rows by 2 columns an iteration, as [`columns4`]:
+    /// one `VLDM` of the 12 sums and one of the 2 weight scales, 12 `VCVT`,
+    /// 24 `VMUL`, one 2-float `VSTM` a row.
+    ///
+    /// # Safety
+    /// As [`columns4`] with 6 rows: `12 * pairs` i32 at `d`, 6 floats at `sr`.
+    #[cfg(tfgrasp_arm_fpu)]
+    #[inline(always)]
+    unsafe fn columns6(
+        d: *const i32,
+        w: *const f32,
+        sr: *const f32,
+        o: *mut f32,
+        n: usize,
+        pairs: usize,
+        acc: bool,
+    ) {
+        // Row r of a column pair: its two products `sum * (sr[r] * ws[j])`
+        // (row scale in $sr, sums in $s0 and $s1, the scale products in s14
+        // and s15) into $p0 and $p1, added to the two outputs (loaded into
+        // s14 and s15) where the epilogue accumulates, then stored.
+        macro_rules! row {
+            ($sr:literal, $s0:literal, $s1:literal, $p0:literal, $p1:literal, $o:literal $(, $acc:ident)?) => {
+                concat!(
+                    "vmul.f32 s14, ", $sr, ", s12\n",
+                    "vmul.f32 s15, ", $sr, ", s13\n",
+                    "vmul.f32 ", $p0, ", ", $s0, ", s14\n",
+                    "vmul.f32 ", $p1, ", ", $s1, ", s15\n",
+                    $(row!(@$acc, $p0, $p1, $o),)?
+                    "vstmia {", $o, "}!, {{", $p0, "-", $p1, "}}\n",
+                )
+            };
+            (@acc, $p0:literal, $p1:literal, $o:literal) => {
+                concat!(
+                    "vldm {", $o, "}, {{s14-s15}}\n",
+                    "vadd.f32 ", $p0, ", s14, ", $p0, "\n",
+                    "vadd.f32 ", $p1, ", s15, ", $p1, "\n",
+                )
+            };
+        }
+        macro_rules! columns {
+            ($($acc:ident)?) => {
+                // SAFETY: the caller guarantees the reads and writes.
+                // d0-d15 are declared clobbered; no stack use.
+                unsafe {
+                    core::arch::asm!(
+                        "vldm {sr}, {{s16-s21}}",
+                        "2:",
+                        "vldmia {d}!, {{s0-s11}}",
+                        "vldmia {w}!, {{s12-s13}}",
+                        "vcvt.f32.s32 s0, s0",
+                        "vcvt.f32.s32 s1, s1",
+                        "vcvt.f32.s32 s2, s2",
+                        "vcvt.f32.s32 s3, s3",
+                        "vcvt.f32.s32 s4, s4",
+                        "vcvt.f32.s32 s5, s5",
+                        "vcvt.f32.s32 s6, s6",
+                        "vcvt.f32.s32 s7, s7",
+                        "vcvt.f32.s32 s8, s8",
+                        "vcvt.f32.s32 s9, s9",
+                        "vcvt.f32.s32 s10, s10",
+                        "vcvt.f32.s32 s11, s11",
+                        row!("s16", "s0", "s6", "s22", "s23", "o0" $(, $acc)?),
+                        row!("s17", "s1", "s7", "s24", "s25", "o1" $(, $acc)?),
+                        row!("s18", "s2", "s8", "s26", "s27", "o2" $(, $acc)?),
+                        row!("s19", "s3", "s9", "s28", "s29", "o3" $(, $acc)?),
+                        row!("s20", "s4", "s10", "s30", "s31", "o4" $(, $acc)?),
+                        row!("s21", "s5", "s11", "s22", "s23", "o5" $(, $acc)?),
+                        "subs {n}, {n}, #1",
+                        "bne 2b",
+                        sr = in(reg) sr,
+                        d = inout(reg) d => _,
+                        w = inout(reg) w => _,
+                        o0 = inout(reg) o => _,
+                        o1 = inout(reg) o.add(n) => _,
+                        o2 = inout(reg) o.add(2 * n) => _,
+                        o3 = inout(reg) o.add(3 * n) => _,
+                        o4 = inout(reg) o.add(4 * n) => _,
+                        o5 = inout(reg) o.add(5 * n) => _,
+                        n = inout(reg) pairs => _,
+                        out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                        out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                        out("d8") _, out("d9") _, out("d10") _, out("d11") _,
+                        out("d12") _, out("d13") _, out("d14") _, out("d15") _,
+                        options(nostack),
+                    );
+                }
+            };
+        }
+        if acc {
+            columns!(acc);
+        } else {
+            columns!();
+        }
+    }
+
+    /// The portable epilogue of the first `sr.len()` rows of a block:
+    /// `out[r * n + j] (+)= sums[j][r] as f32 * (sr[r] * ws[j])`.
+    fn epilogue_rows<const R: usize>(
+        sums: &[[i32; R]],
+        ws: &[f32],
+        sr: &[f32],
+        out: &mut [f32],
+        n: usize,
+        acc: bool,
+    ) {
+        for (r, sr) in sr.iter().enumerate() {
+            let o = &mut out[r * n..][..sums.len()];
+            for ((o, d), ws) in o.iter_mut().zip(sums).zip(ws) {
                 write(o, d[r] as f32 * (sr * ws), acc);
             }
         }
@@ -1437,55 +1818,77 @@ mod arm_dsp {
         }
     }
 
-    /// [`gemm_i8`] in blocks of 4 rows (the caller checked that the operands
-    /// cover the shapes and that `k` is a multiple of 8 up to [`MAX_K`]).
-    /// The stack scratch for the expanded rows is left uninitialised: each
-    /// block's [`expand`] writes all of it that [`insn::dot4`] reads.
+    /// [`gemm_i8`] in blocks of 6 and 4 rows ([`next_rows`]; the caller
+    /// checked that the operands cover the shapes and that `k` is a multiple
+    /// of 8 up to [`MAX_K`]). The stack scratch for the expanded rows is left
+    /// uninitialised: each block's [`expand`] writes all of it that
+    /// [`insn::dot`] reads.
     #[inline(never)]
     fn blocks(a: &[i8], s: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut [f32], acc: bool) {
-        let (k, n) = (w.cols, w.rows);
-        let quads = k / 4;
-        let mut scratch = [MaybeUninit::<u32>::uninit(); MAX_K / 4 * QUAD_WORDS];
-        let scratch = &mut scratch[..quads * QUAD_WORDS];
-        let mut sums = [[0i32; ROWS]; COLS];
+        let k = w.cols;
+        let wide = pass_rows(k) == WIDE;
+        let mut scratch = [MaybeUninit::<u32>::uninit(); SCRATCH];
+        let mut sums = [0i32; WIDE * COLS];
         let mut i = 0;
         while i < m {
-            let rows = ROWS.min(m - i);
-            expand(&a[i * k..(i + rows) * k], k, rows, quads, scratch);
-            let mut col = 0;
-            while col < n {
-                let cols = COLS.min(n - col);
-                // SAFETY: quads is even and >= 2 (k a multiple of 8, k >= 8),
-                // cols >= 1; the scratch holds 8 * quads words, all written
-                // by `expand` above, the weight
-                // rows col..col + cols lie in `w.data` (checked by the
-                // caller), and `sums` has COLS >= cols entries.
-                unsafe {
-                    insn::dot4(
-                        scratch.as_ptr().cast::<u32>(),
-                        w.data.as_ptr().add(col * w.stride),
-                        quads,
-                        w.stride - k,
-                        cols,
-                        sums.as_mut_ptr(),
-                    )
-                };
-                let scales = &w.scales[col..col + cols];
-                if rows == ROWS {
-                    let sr = [s[i], s[i + 1], s[i + 2], s[i + 3]];
-                    epilogue4(&sums[..cols], scales, sr, &mut out[i * n + col..], n, acc);
-                } else {
-                    for r in 0..rows {
-                        let sr = s[i + r];
-                        let o = &mut out[(i + r) * n + col..][..cols];
-                        for ((o, d), ws) in o.iter_mut().zip(&sums[..cols]).zip(scales) {
-                            write(o, d[r] as f32 * (sr * ws), acc);
-                        }
-                    }
-                }
-                col += cols;
+            let rows = next_rows(m - i, wide);
+            if rows > ROWS {
+                block::<WIDE>(a, s, i, rows, w, out, acc, &mut scratch, &mut sums);
+            } else {
+                block::<ROWS>(a, s, i, rows, w, out, acc, &mut scratch, &mut sums);
             }
             i += rows;
+        }
+    }
+
+    /// Rows `i..i + rows` (at most `R`) of [`blocks`] as one `R`-row block:
+    /// expanded once, then every weight row in calls of up to [`COLS`].
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn block<const R: usize>(
+        a: &[i8],
+        s: &[f32],
+        i: usize,
+        rows: usize,
+        w: &Matrix<'_, i8>,
+        out: &mut [f32],
+        acc: bool,
+        scratch: &mut [MaybeUninit<u32>; SCRATCH],
+        sums: &mut [i32; WIDE * COLS],
+    ) {
+        let (k, n) = (w.cols, w.rows);
+        let quads = k / 4;
+        let scratch = &mut scratch[..quads * 2 * R];
+        let sums = &mut sums.as_chunks_mut::<R>().0[..COLS];
+        expand::<R>(&a[i * k..(i + rows) * k], k, rows, quads, scratch);
+        let mut col = 0;
+        while col < n {
+            let cols = COLS.min(n - col);
+            // SAFETY: quads is even and >= 2 (k a multiple of 8, k >= 8),
+            // cols >= 1; the scratch holds 2 * R * quads words, all written
+            // by `expand` above, the weight rows col..col + cols lie in
+            // `w.data` (checked by the caller), and `sums` has COLS >= cols
+            // entries of R.
+            unsafe {
+                insn::dot::<R>(
+                    scratch.as_ptr().cast::<u32>(),
+                    w.data.as_ptr().add(col * w.stride),
+                    quads,
+                    w.stride - k,
+                    cols,
+                    sums.as_mut_ptr(),
+                )
+            };
+            let scales = &w.scales[col..col + cols];
+            let sums = &sums[..cols];
+            let out = &mut out[i * n + col..];
+            if rows == R {
+                let sr = core::array::from_fn(|r| s[i + r]);
+                epilogue::<R>(sums, scales, sr, out, n, acc);
+            } else {
+                epilogue_rows(sums, scales, &s[i..i + rows], out, n, acc);
+            }
+            col += cols;
         }
     }
 }
@@ -1505,6 +1908,7 @@ impl Kernels {
             f16: x86::f16_entry,
             i8: x86::i8_entry,
             float: FloatBuild::X86Avx2,
+            i8_rows: |_| ROW_BLOCK,
         }
     }
 
@@ -1603,6 +2007,7 @@ impl Kernels {
     pub const ARM_DSP: Self = Self {
         name: "arm-dsp",
         i8: arm_dsp::gemm_i8,
+        i8_rows: arm_dsp::pass_rows,
         ..Self::PORTABLE
     };
 }
@@ -2024,17 +2429,31 @@ mod tests {
 
     #[test]
     fn dsp_int8_kernel_agrees_bit_for_bit() {
-        // Beyond the shared shapes: each scratch size at its limit, odd quad
-        // counts, and reductions past the scratch (the portable fallback).
-        let extra = [
+        // Beyond the shared shapes: each scratch size at its limit (6-row
+        // blocks up to 512, 4-row ones up to 768), every remainder of the
+        // row blocks (m from 1 to 13), every entry into the 8-quad loop
+        // (k = 8 to 64), and reductions past the scratch (the portable
+        // fallback).
+        let mut extra = std::vec![
             (49, 24, 24),
             (8, 3, 64),
             (5, 2, 68),
             (9, 5, 192),
             (4, 3, 388),
+            (17, 3, 512),
+            (13, 2, 520),
             (6, 2, 768),
+            (7, 2, 768),
             (3, 2, 772),
+            (64, 24, 24),
         ];
+        for m in 1..=13 {
+            extra.push((m, 3, 40));
+        }
+        for k in (8..=64).step_by(8) {
+            extra.push((6, 2, k));
+            extra.push((4, 2, k));
+        }
         for (m, n, k) in SHAPES.into_iter().chain(extra) {
             let a: std::vec::Vec<i8> = values(m * k, 11).map(|v| (v * 127.0) as i8).collect();
             let mut w: std::vec::Vec<i8> = values(n * k, 12).map(|v| (v * 127.0) as i8).collect();
