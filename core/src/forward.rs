@@ -597,13 +597,25 @@ fn window_head<N: Numerics>(
             return;
         }
     }
+    #[cfg(tfgrasp_arm_fpv5)]
+    let gathered_bias = gather_head_bias(blk.relative_bias, heads, h);
+    #[cfg(tfgrasp_arm_fpv5)]
+    let gathered = gathered_bias
+        .as_ref()
+        .map(|b| (b, region.iter().all(|&r| r == region[0])));
+    #[cfg(not(tfgrasp_arm_fpv5))]
+    let gathered = None;
+    let bias = HeadBias {
+        relative_bias: blk.relative_bias,
+        heads,
+        h,
+        gathered,
+    };
     let mut t1 = 0;
     while t1 < n {
         t1 += match n - t1 {
-            QK_ROWS.. => {
-                scores_block::<QK_ROWS>(blk.relative_bias, h, heads, hd, region, q, kt, scores, t1)
-            }
-            _ => scores_block::<1>(blk.relative_bias, h, heads, hd, region, q, kt, scores, t1),
+            QK_ROWS.. => scores_block::<QK_ROWS>(bias, hd, region, q, kt, scores, t1),
+            _ => scores_block::<1>(bias, hd, region, q, kt, scores, t1),
         };
     }
     // out = P v into q's space (`scores` holds P transposed), blocks of rows by columns.
@@ -647,12 +659,9 @@ const PV_ROWS: usize = 4;
 /// transposed, as the products' tiles read it); returns `R`. Each score is the
 /// sequential sum over `hd`, each row's softmax the same operations as for
 /// a single row; the block only interleaves the rows' independent work.
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn scores_block<const R: usize>(
-    relative_bias: &[f32],
-    h: usize,
-    heads: usize,
+    bias: HeadBias<'_>,
     hd: usize,
     region: &[u8; WINDOW_TOKENS],
     q: &[f32],
@@ -679,10 +688,27 @@ fn scores_block<const R: usize>(
         }
     }
     let mut max = [f32::NEG_INFINITY; R];
-    if cfg!(tfgrasp_arm_fpu) {
-        bias_mask_max(relative_bias, heads, h, region, t1, &mut acc, &mut max);
-    } else {
-        bias_mask_max_portable(relative_bias, heads, h, region, t1, &mut acc, &mut max);
+    let HeadBias {
+        relative_bias,
+        heads,
+        h,
+        gathered,
+    } = bias;
+    match gathered {
+        #[cfg(tfgrasp_arm_fpv5)]
+        Some((b, uniform)) => bias_mask_max_by(
+            b,
+            region,
+            uniform,
+            t1,
+            &mut acc,
+            &mut max,
+            arm::bias_mask_max_row,
+        ),
+        _ if cfg!(tfgrasp_arm_fpu) => {
+            bias_mask_max(relative_bias, heads, h, region, t1, &mut acc, &mut max)
+        }
+        _ => bias_mask_max_portable(relative_bias, heads, h, region, t1, &mut acc, &mut max),
     }
     let mut inv_sum = [0.0f32; R];
     for ((acc, max), inv_sum) in acc.iter_mut().zip(max).zip(&mut inv_sum) {
@@ -698,6 +724,89 @@ fn scores_block<const R: usize>(
         }
     }
     R
+}
+
+/// Head `h`'s relative-position biases (of `heads`, interleaved in
+/// `relative_bias`) as [`scores_block`] takes them.
+#[derive(Clone, Copy)]
+struct HeadBias<'a> {
+    relative_bias: &'a [f32],
+    heads: usize,
+    h: usize,
+    /// The head's biases gathered ([`gather_head_bias`]) and whether the window's
+    /// tokens all lie in one shift region, for the FPv5 build's assembly
+    /// rows; `None` elsewhere.
+    gathered: Option<(&'a [f32; RELATIVE], bool)>,
+}
+
+/// Head `h`'s relative-position biases, contiguous: `out[rel] =
+/// relative_bias[rel * heads + h]`; `None` where `relative_bias` does not
+/// hold them.
+#[cfg(any(test, tfgrasp_arm_fpv5))]
+#[inline(always)]
+fn gather_head_bias(relative_bias: &[f32], heads: usize, h: usize) -> Option<[f32; RELATIVE]> {
+    if h >= heads || relative_bias.len() < RELATIVE * heads {
+        return None;
+    }
+    Some(core::array::from_fn(|rel| relative_bias[rel * heads + h]))
+}
+
+/// [`bias_mask_max_portable`] with the head's gathered biases ([`gather_head_bias`])
+/// and `uniform` (every token of the window in one shift region, so no pair
+/// is masked), one query row at a time by `row` (`arm::bias_mask_max_row`,
+/// or [`bias_mask_max_row`] in the tests): `row(logits, bias, top, region,
+/// own, uniform, max)` with `top` one past the bias index of key 0 (key
+/// `(i2, j2)` takes `top - 1 - 13 i2 - j2`) and `own` the query's region,
+/// returning the row's largest.
+#[cfg(any(test, tfgrasp_arm_fpv5))]
+#[allow(clippy::type_complexity)]
+#[inline(always)]
+fn bias_mask_max_by<const R: usize>(
+    bias: &[f32; RELATIVE],
+    region: &[u8; WINDOW_TOKENS],
+    uniform: bool,
+    t1: usize,
+    acc: &mut [[f32; WINDOW_TOKENS]; R],
+    max: &mut [f32; R],
+    row: impl Fn(
+        &mut [f32; WINDOW_TOKENS],
+        &[f32; RELATIVE],
+        usize,
+        &[u8; WINDOW_TOKENS],
+        u8,
+        bool,
+        f32,
+    ) -> f32,
+) {
+    for (r, (acc, max)) in acc.iter_mut().zip(max.iter_mut()).enumerate() {
+        let t1 = t1 + r;
+        let top = (t1 / WINDOW + WINDOW - 1) * (2 * WINDOW - 1) + t1 % WINDOW + WINDOW;
+        *max = row(acc, bias, top, region, region[t1], uniform, *max);
+    }
+}
+
+/// One query row of [`bias_mask_max_by`] (the operations of
+/// [`bias_mask_max_portable`] on each logit, in order): what the assembly
+/// row computes, and its fallback for a `top` outside the biases.
+#[cfg(any(test, tfgrasp_arm_fpv5))]
+#[inline(always)]
+fn bias_mask_max_row(
+    logits: &mut [f32; WINDOW_TOKENS],
+    bias: &[f32; RELATIVE],
+    top: usize,
+    region: &[u8; WINDOW_TOKENS],
+    own: u8,
+    uniform: bool,
+    mut max: f32,
+) -> f32 {
+    for (t2, (logit, reg)) in logits.iter_mut().zip(region).enumerate() {
+        *logit += bias[top - 1 - (2 * WINDOW - 1) * (t2 / WINDOW) - t2 % WINDOW];
+        if !uniform && *reg != own {
+            *logit += MASKED;
+        }
+        max = max.max(*logit);
+    }
+    max
 }
 
 /// Adds the relative-position bias and the shift mask to rows `t1..t1 + R`
@@ -1951,17 +2060,34 @@ mod tests {
                     for v in a.iter_mut().flatten() {
                         *v = next();
                     }
-                    let mut b = a;
+                    let (mut b, mut c) = (a, a);
                     let (mut ma, mut mb) = ([f32::NEG_INFINITY; 3], [f32::NEG_INFINITY; 3]);
+                    let mut mc = mb;
                     bias_mask_max(&bias, heads, h, &region, t1, &mut a, &mut ma);
                     bias_mask_max_portable(&bias, heads, h, &region, t1, &mut b, &mut mb);
-                    let same = a
-                        .iter()
-                        .flatten()
-                        .zip(b.iter().flatten())
-                        .all(|(x, y)| x.to_bits() == y.to_bits());
-                    assert!(same, "{shifted} {h} {t1}");
+                    // The assembly rows' model on the gathered biases.
+                    let gathered = gather_head_bias(&bias, heads, h).unwrap();
+                    let uniform = region.iter().all(|&r| r == region[0]);
+                    assert_eq!(uniform, !shifted);
+                    bias_mask_max_by(
+                        &gathered,
+                        &region,
+                        uniform,
+                        t1,
+                        &mut c,
+                        &mut mc,
+                        bias_mask_max_row,
+                    );
+                    for x in [&a, &c] {
+                        let same = x
+                            .iter()
+                            .flatten()
+                            .zip(b.iter().flatten())
+                            .all(|(x, y)| x.to_bits() == y.to_bits());
+                        assert!(same, "{shifted} {h} {t1}");
+                    }
                     assert_eq!(ma.map(f32::to_bits), mb.map(f32::to_bits));
+                    assert_eq!(mc.map(f32::to_bits), mb.map(f32::to_bits));
                 }
             }
         }

@@ -262,3 +262,106 @@ pub(super) fn head_sums(
     let (mean, var) = stats(x, n)?;
     Some((mean, var, dots))
 }
+
+/// One query row of the softmax's bias, mask and maximum
+/// (`super::bias_mask_max_by`, whose `row` it is; the operations of
+/// `super::bias_mask_max_row` on each logit, in order): per 7 keys (a row
+/// of the window) one `VLDM` of the logits and one `VLDMDB` of their 7
+/// biases (key `j2` takes the bias below key `j2 - 1`'s, so the registers
+/// hold them in reverse), 7 `VADD`; where the window's tokens lie in more
+/// than one shift region, per key a byte load and compare of its region
+/// and a conditional `VADD` of the mask; 7 `VMAXNM` (`f32::max`, as the
+/// compiler emits it for FPv5) and one `VSTM`. The compiled loop took about
+/// 25 instructions a key. Not inlined (flash).
+#[cfg(tfgrasp_arm_fpv5)]
+#[inline(never)]
+pub(super) fn bias_mask_max_row(
+    logits: &mut [f32; super::WINDOW_TOKENS],
+    bias: &[f32; super::RELATIVE],
+    top: usize,
+    region: &[u8; super::WINDOW_TOKENS],
+    own: u8,
+    uniform: bool,
+    max: f32,
+) -> f32 {
+    const SPAN: usize = 2 * super::WINDOW - 1;
+    if !(SPAN * (super::WINDOW - 1) + super::WINDOW..=super::RELATIVE).contains(&top) {
+        return super::bias_mask_max_row(logits, bias, top, region, own, uniform, max);
+    }
+    // Key j (0..7) of a window row: its region's byte compared with the
+    // query's, the mask added to logit s$j where they differ.
+    macro_rules! mask {
+        ($s:literal) => {
+            concat!(
+                "ldrb {t}, [{g}], #1\n",
+                "cmp {t}, {own}\n",
+                "it ne\n",
+                "vaddne.f32 ",
+                $s,
+                ", ",
+                $s,
+                ", s7\n",
+            )
+        };
+    }
+    macro_rules! rows {
+        ([$($mask:expr),*] $($operands:tt)*) => {{
+            let m: u32;
+            // SAFETY: 7 iterations read and write 7 floats of `logits` each
+            // (49 in all) and read 7 biases each, descending from index
+            // `top - 1` by 13 a row: the lowest is `top - 85 >= 0` and the
+            // highest `top - 1 < 169` (checked above); the masked rows read
+            // the 49 bytes of `region`. FPU registers s0-s15 are declared
+            // clobbered (d0-d7); no stack use.
+            unsafe {
+                core::arch::asm!(
+                    "vmov s15, {m}",
+                    "vmov s7, {masked}",
+                    "2:",
+                    "vldm {l}, {{s0-s6}}",
+                    "vldmdb {b}!, {{s8-s14}}",
+                    "vadd.f32 s0, s0, s14",
+                    "vadd.f32 s1, s1, s13",
+                    "vadd.f32 s2, s2, s12",
+                    "vadd.f32 s3, s3, s11",
+                    "vadd.f32 s4, s4, s10",
+                    "vadd.f32 s5, s5, s9",
+                    "vadd.f32 s6, s6, s8",
+                    $($mask,)*
+                    "vmaxnm.f32 s15, s15, s0",
+                    "vmaxnm.f32 s15, s15, s1",
+                    "vmaxnm.f32 s15, s15, s2",
+                    "vmaxnm.f32 s15, s15, s3",
+                    "vmaxnm.f32 s15, s15, s4",
+                    "vmaxnm.f32 s15, s15, s5",
+                    "vmaxnm.f32 s15, s15, s6",
+                    "vstmia {l}!, {{s0-s6}}",
+                    "sub {b}, {b}, #24",
+                    "subs {n}, {n}, #1",
+                    "bne 2b",
+                    "vmov {m}, s15",
+                    m = inout(reg) max.to_bits() => m,
+                    masked = in(reg) super::MASKED.to_bits(),
+                    l = inout(reg) logits.as_mut_ptr() => _,
+                    b = inout(reg) bias.as_ptr().add(top) => _,
+                    n = inout(reg) super::WINDOW => _,
+                    $($operands)*
+                    out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                    out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                    options(nostack),
+                );
+            }
+            f32::from_bits(m)
+        }};
+    }
+    if uniform {
+        rows!([])
+    } else {
+        rows!(
+            [mask!("s0"), mask!("s1"), mask!("s2"), mask!("s3"), mask!("s4"), mask!("s5"), mask!("s6")]
+            g = inout(reg) region.as_ptr() => _,
+            own = in(reg) u32::from(own),
+            t = out(reg) _,
+        )
+    }
+}

@@ -415,7 +415,7 @@ unsafe fn pv<const R: usize, const C: usize>(
 
 #[cfg(test)]
 mod tests {
-    use super::super::{pv_block, scores_block, test_values as values};
+    use super::super::{pv_block, scores_block, test_values as values, HeadBias};
     use super::*;
 
     /// The register transpose of the keys gives the portable loop's
@@ -483,9 +483,13 @@ mod tests {
                     let mut p_ref = std::vec![0.0f32; n * n];
                     let mut t1 = 0;
                     while t1 < n {
-                        t1 += scores_block::<1>(
-                            &bias, h, heads, hd, &region, &q0, &kt, &mut p_ref, t1,
-                        );
+                        let hb = HeadBias {
+                            relative_bias: &bias,
+                            heads,
+                            h,
+                            gathered: None,
+                        };
+                        t1 += scores_block::<1>(hb, hd, &region, &q0, &kt, &mut p_ref, t1);
                     }
                     let mut out_ref = std::vec![0.0f32; n * hd];
                     for t in 0..n {
@@ -535,7 +539,13 @@ mod tests {
             let mut p_ref = std::vec![0.0f32; n * n];
             let mut t1 = 0;
             while t1 < n {
-                t1 += scores_block::<1>(&bias, 0, 1, hd, &region, &q0, &kt, &mut p_ref, t1);
+                let hb = HeadBias {
+                    relative_bias: &bias,
+                    heads: 1,
+                    h: 0,
+                    gathered: None,
+                };
+                t1 += scores_block::<1>(hb, hd, &region, &q0, &kt, &mut p_ref, t1);
             }
             let mut q = q0.clone();
             let mut p = std::vec![0.0f32; n * n];
