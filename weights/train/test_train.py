@@ -186,3 +186,55 @@ def test_best_label_loss_accepts_either_overlapping_angle_not_their_mean():
     map_first = train.loss_fn(_heads(1.0, 0.0, width, both), tgt)
     map_mean = train.loss_fn(_heads(0.0, 0.0, width, both), tgt)
     assert map_mean < map_first
+
+
+def _box_sample(axis_deg: float, grasp_offset_deg: float = 90.0) -> data.Sample:
+    """A 480 x 640 frame: a tilted table and a 14 x 100 px box 3 cm tall whose long axis
+    is at `axis_deg` (y up), with three rectangles across it (`grasp_offset_deg` from the
+    axis, Cornell corner order) along its middle."""
+    yy, xx = np.mgrid[:480, :640].astype(np.float32)
+    depth = 0.7 + 0.0002 * yy + 0.0001 * xx
+    a = np.radians(axis_deg)
+    u = np.array([-np.sin(a), np.cos(a)])  # (row, col) along the axis
+    n = np.array([np.cos(a), np.sin(a)])   # (row, col) across it
+    c = np.array([240.0, 330.0])
+    rel = np.stack([yy - c[0], xx - c[1]], -1)
+    on = (np.abs(rel @ u) < 50) & (np.abs(rel @ n) < 7)
+    depth[on] -= 0.03
+    g = np.radians(axis_deg + grasp_offset_deg)
+    rects = np.stack([_rect(c + f * u, g, length=40.0, jaw=20.0) for f in (-25, 0, 25)])
+    return data.Sample("box", depth.astype(np.float32), rects)
+
+
+def _fixed_rng(theta=0.0, mirror=False, zoom=1.0, shift=(0.0, 0.0)):
+    import angle_check
+    return angle_check.FixedRng(shift=shift, theta=theta, zoom=zoom, mirror=mirror)
+
+
+@pytest.mark.parametrize("axis_deg", [20.0, -55.0])
+def test_augmented_angle_targets_turn_with_the_image(axis_deg):
+    # The object's principal axis is measured from the augmented depth view itself; the
+    # closing-line angle the target maps encode (atan2(sin, cos) / 2, the engine's rule)
+    # must keep its angle to that axis under every rotation, and have it negated by a
+    # mirror. Rotating the rectangles the other way than the image, or a mirror that does
+    # not negate the angle, moves this difference by twice the rotation angle (or twice
+    # the angle itself); at a box's axis of 20 or -55 degrees a sign error of sin 2a is
+    # no longer hidden by grasps near 0 or 90 degrees.
+    import angle_check
+
+    s = _box_sample(axis_deg, 90.0 - 20.0)  # grasps 70 degrees from the axis
+    aug = data.Augment(rotate=True, zoom=(0.8, 1.25), shift=40.0, mirror=True, noise=0.0)
+    cases = [(0.0, False, 1.0), (30.0, False, 1.0), (100.0, False, 1.0), (245.0, False, 0.8),
+             (0.0, True, 1.0), (60.0, True, 1.25)]
+    for deg, mirror, zoom in cases:
+        x, rects = data.view_rects(s, aug, _fixed_rng(np.radians(deg), mirror, zoom))
+        axis, elong, obj = angle_check.object_axis(x[0], rects.mean(1), 0.01)
+        assert elong > 3, (deg, mirror, elong)
+        t = data.targets(rects)
+        sel = (t[0] > 0.5) & obj
+        assert sel.sum() > 50
+        label, spread = angle_check.line_mean(np.degrees(np.arctan2(t[2][sel], t[1][sel]) / 2))
+        assert spread > 0.99
+        expect = -70.0 if mirror else 70.0
+        dev = float(angle_check.wrap180(label - axis - expect))
+        assert abs(dev) < 3.0, (deg, mirror, zoom, label, axis, dev)
