@@ -26,11 +26,11 @@ import math
 import pathlib
 import sys
 
-import cv2
-import numpy as np
-
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-import data  # noqa: E402
+import data  # noqa: E402  (first: it quiets OpenCV's TIFF warnings)
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
 
 
 class FixedRng:
@@ -186,12 +186,13 @@ def main():
     a = p.parse_args()
     out = {}
     for d in a.sim:
-        res = {s.id: check(s, a.above, a.min_elong) for s in data.load_dir(d)}
+        res = {f"{i}:{s.id}": check(s, a.above, a.min_elong) for i, s in enumerate(data.load_dir(d))}
         res = {k: v for k, v in res.items() if v}
         summarise(res, f"simulated {d}")
         out[str(d)] = res
     if a.cornell:
-        res = {s.id: check(s, a.above, a.min_elong) for s in data.load_dir(a.cornell)}
+        res = {f"{i}:{s.id}": check(s, a.above, a.min_elong)
+               for i, s in enumerate(data.load_dir(a.cornell))}
         res = {k: v for k, v in res.items() if v}
         summarise(res, f"Cornell {a.cornell}")
         out[str(a.cornell)] = res
