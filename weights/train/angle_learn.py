@@ -131,8 +131,9 @@ def main():
     m.add_argument("--scenes", type=int, default=256)
     m.add_argument("--seed", type=int, default=3_000_000)
     m.add_argument("--size", type=float, nargs=3, default=(0.03, 0.10, 0.05))
-    m.add_argument("--centre", type=float, nargs=2, default=(0.0, 0.0),
-                   help="table point under the camera (base frame, m)")
+    m.add_argument("--centre", type=float, nargs=2, default=(0.35, 0.0),
+                   help="table point under the camera (base frame, m; random scenes' objects "
+                   "lie around it)")
     t = sub.add_parser("train")
     t.add_argument("--train", type=pathlib.Path, required=True)
     t.add_argument("--test", type=pathlib.Path, required=True)
