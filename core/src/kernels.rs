@@ -90,7 +90,7 @@ impl<'a> Panels<'a> {
 
     /// The panels of rows `lo..hi`, if `lo` starts a block and the rows either
     /// stay within it or the blocks are whole panels.
-    fn row_block(self, lo: usize, hi: usize) -> Option<Self> {
+    pub(crate) fn row_block(self, lo: usize, hi: usize) -> Option<Self> {
         let b = self.block_rows;
         if !lo.is_multiple_of(b) || (hi.saturating_sub(lo) > b && !b.is_multiple_of(PANEL_ROWS)) {
             return None;
@@ -103,7 +103,7 @@ impl<'a> Panels<'a> {
     }
 
     /// The panels of columns `lo..`, if `lo` starts a group.
-    fn column_block(self, lo: usize) -> Option<Self> {
+    pub(crate) fn column_block(self, lo: usize) -> Option<Self> {
         lo.is_multiple_of(4).then_some(Self {
             first_group: self.first_group + lo / 4,
             ..self
@@ -119,20 +119,6 @@ impl<'a> Matrix<'a, i8> {
             ..self
         }
     }
-}
-
-/// Keeps a matrix's panels for a row block (see [`Panels`]).
-pub(crate) fn panels_row_block<'a>(
-    panels: Option<Panels<'a>>,
-    lo: usize,
-    hi: usize,
-) -> Option<Panels<'a>> {
-    panels?.row_block(lo, hi)
-}
-
-/// Keeps a matrix's panels for the column block starting at `lo` (see [`Panels`]).
-pub(crate) fn panels_column_block(panels: Option<Panels<'_>>, lo: usize) -> Option<Panels<'_>> {
-    panels?.column_block(lo)
 }
 
 /// A set of matrix kernels.

@@ -10,7 +10,7 @@ use core::fmt;
 
 use crate::blob::{BlobError, DType, EntryError, Precision, TensorReader};
 use crate::config::{ModelConfig, BLOCKS_PER_STAGE, HEADS, MLP_RATIO, PATCH_SIZE, STAGES, WINDOW};
-use crate::kernels::{panels_column_block, panels_row_block, Kernels, Panels};
+use crate::kernels::{Kernels, Panels};
 use crate::points::Stage;
 
 /// Element type of stored weight matrices.
@@ -75,7 +75,7 @@ impl<'a, W> Matrix<'a, W> {
             stride: self.stride,
             data,
             scales: self.scales.get(lo..hi).unwrap_or(&[]),
-            panels: panels_row_block(self.panels, lo, hi),
+            panels: self.panels.and_then(|p| p.row_block(lo, hi)),
         }
     }
 
@@ -87,7 +87,7 @@ impl<'a, W> Matrix<'a, W> {
             stride: self.stride,
             data: self.data.get(lo..).unwrap_or(&[]),
             scales: self.scales,
-            panels: panels_column_block(self.panels, lo),
+            panels: self.panels.and_then(|p| p.column_block(lo)),
         }
     }
 
@@ -185,36 +185,30 @@ impl<'a, W> Network<'a, W> {
     /// it in (one head's rows of `qkv`, one pixel's rows of the final expand;
     /// otherwise all its rows).
     fn matrices_mut(&mut self, cfg: &ModelConfig, mut each: impl FnMut(&mut Matrix<'a, W>, usize)) {
-        let whole = |m: &Matrix<'a, W>| m.rows;
-        let hd = cfg.head_dim();
-        let mut linear = |m: &mut Matrix<'a, W>, block: usize| each(m, block);
-        let w = &mut self.patch_embed.weight;
-        linear(w, whole(w));
+        let mut whole = |m: &mut Matrix<'a, W>| each(m, m.rows);
+        whole(&mut self.patch_embed.weight);
         for blk in self
             .encoder
             .iter_mut()
             .chain(self.decoder.iter_mut())
             .flatten()
         {
-            linear(&mut blk.qkv.weight, hd);
-            for w in [
-                &mut blk.proj.weight,
-                &mut blk.fc1.weight,
-                &mut blk.fc2.weight,
-            ] {
-                linear(w, whole(w));
-            }
+            whole(&mut blk.proj.weight);
+            whole(&mut blk.fc1.weight);
+            whole(&mut blk.fc2.weight);
         }
-        for w in self.merges.iter_mut().map(|m| &mut m.reduction) {
-            linear(w, whole(w));
+        self.merges.iter_mut().for_each(|m| whole(&mut m.reduction));
+        self.expands.iter_mut().for_each(|e| whole(&mut e.expand));
+        self.concats.iter_mut().for_each(|c| whole(&mut c.weight));
+        for blk in self
+            .encoder
+            .iter_mut()
+            .chain(self.decoder.iter_mut())
+            .flatten()
+        {
+            each(&mut blk.qkv.weight, cfg.head_dim());
         }
-        for w in self.expands.iter_mut().map(|e| &mut e.expand) {
-            linear(w, whole(w));
-        }
-        for w in self.concats.iter_mut().map(|c| &mut c.weight) {
-            linear(w, whole(w));
-        }
-        linear(&mut self.up.expand, cfg.embed_dim as usize);
+        each(&mut self.up.expand, cfg.embed_dim as usize);
     }
 }
 
