@@ -95,7 +95,8 @@ def train(a):
     if a.aug == "none":
         aug = data.Augment.none()
     else:
-        aug = data.Augment(rotate=a.aug == "full", noise=0.002)
+        aug = data.Augment(rotate=a.aug != "norot", quarter_turns=a.aug == "quarter",
+                           noise=0.002)
     net = model.TFGrasp(1, a.embed, shuffle=True)
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=0.01)
     rng = np.random.default_rng(a.seed)
@@ -144,7 +145,8 @@ def main():
     t.add_argument("--embed", type=int, default=24)
     t.add_argument("--batch", type=int, default=8)
     t.add_argument("--input-scale", type=float, default=10.0)
-    t.add_argument("--aug", choices=("none", "norot", "full"), default="none")
+    t.add_argument("--aug", choices=("none", "norot", "quarter", "full"), default="none",
+                   help="quarter: the full augmentation with rotations by multiples of 90 degrees")
     t.add_argument("--bf16", action="store_true")
     t.add_argument("--seed", type=int, default=0)
     a = p.parse_args()

@@ -60,6 +60,12 @@ RECIPES = {
     "c48s-norot-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--input-scale", "10",
                        "--shuffle", "--no-rotate", "--sim-scenes", "2000", "--sim-fraction",
                        "0.5"],
+    # c24s-norot-mix with the authors' rotations (multiples of 90 degrees) and a lower
+    # learning rate (3e-4, 300-step warm-up; the authors train at 1e-4): on single boxes the
+    # angle learnt under any-angle rotations at 1e-3 was lost again within 100 steps.
+    "c24s-quarter-mix": ["--embed", "24", "--steps", "3000", "--bf16", "--input-scale", "10",
+                         "--shuffle", "--quarter-turns", "--lr", "3e-4", "--warmup", "300",
+                         "--sim-scenes", "2000", "--sim-fraction", "0.5"],
     "c48-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
 }

@@ -138,6 +138,7 @@ class Augment:
     """Random view parameters; `none()` gives the reference's evaluation crop."""
 
     rotate: bool = True  # uniform angle in [0, 2 pi)
+    quarter_turns: bool = False  # with rotate: multiples of 90 degrees only (the authors' loader)
     zoom: tuple[float, float] = (0.8, 1.25)  # >1 magnifies
     shift: float = 40.0  # crop-centre translation, pixels of the source frame
     mirror: bool = True
@@ -164,7 +165,12 @@ def view_rects(sample: Sample, aug: Augment, rng: np.random.Generator):
         m = np.array([[1, 0, -left], [0, 1, -top]], np.float64)
     else:
         centre = centre + rng.uniform(-aug.shift, aug.shift, 2)
-        theta = rng.uniform(0, 2 * np.pi) if aug.rotate else 0.0
+        if not aug.rotate:
+            theta = 0.0
+        elif aug.quarter_turns:
+            theta = float(rng.integers(0, 4)) * np.pi / 2
+        else:
+            theta = rng.uniform(0, 2 * np.pi)
         s = np.exp(rng.uniform(np.log(aug.zoom[0]), np.log(aug.zoom[1])))
         c, sn = np.cos(theta), np.sin(theta)
         a = s * np.array([[c, -sn], [sn, c]])  # acts on (x=col, y=row)

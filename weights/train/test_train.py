@@ -238,3 +238,22 @@ def test_augmented_angle_targets_turn_with_the_image(axis_deg):
         expect = -70.0 if mirror else 70.0
         dev = float(angle_check.wrap180(label - axis - expect))
         assert abs(dev) < 3.0, (deg, mirror, zoom, label, axis, dev)
+
+
+def test_quarter_turns_rotate_by_multiples_of_90_degrees(samples):
+    def angle(rects):  # circular mean of the closing lines' directions, degrees
+        d = rects[:, 1] - rects[:, 0]  # (row, col) of corner 0 to 1
+        return np.degrees(np.angle(np.exp(1j * np.arctan2(-d[:, 0], d[:, 1])).mean()))
+
+    s = samples[0]
+    base = angle(data.view_rects(s, data.Augment.none(), None)[1])
+    aug = data.Augment(rotate=True, quarter_turns=True, zoom=(1.0, 1.0), shift=0.0,
+                       mirror=False, noise=0.0)
+    rng = np.random.default_rng(0)
+    turns = set()
+    for _ in range(24):
+        rects = data.view_rects(s, aug, rng)[1]
+        turn = (base - angle(rects)) % 360
+        assert min(turn % 90, 90 - turn % 90) < 0.5, f"turned by {turn:.1f} degrees"
+        turns.add(int(round(turn / 90)) % 4)
+    assert turns == {0, 1, 2, 3}

@@ -163,6 +163,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--shift", type=float, default=40.0)
     p.add_argument("--noise", type=float, default=0.002)
     p.add_argument("--no-rotate", action="store_true", help="no rotation augmentation")
+    p.add_argument("--quarter-turns", action="store_true",
+                   help="rotations by multiples of 90 degrees only (the authors' loader)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--input-scale", type=float, default=1.0,
@@ -187,7 +189,8 @@ def parser() -> argparse.ArgumentParser:
 
 RESUME_KEYS = ("embed", "fold", "sim_scenes", "sim_seed", "sim_fraction", "steps", "batch",
                "lr", "min_lr_ratio", "warmup", "weight_decay", "zoom", "shift", "noise", "seed",
-               "bf16", "input_scale", "shuffle", "angle_weight", "no_rotate", "grasp_loss")
+               "bf16", "input_scale", "shuffle", "angle_weight", "no_rotate", "grasp_loss",
+               "quarter_turns")
 
 
 def run(args) -> dict:
@@ -201,8 +204,8 @@ def run(args) -> dict:
     sim = []
     if args.sim_scenes:
         sim = data.load_dir(sim_dataset(args.sim_cache, args.sim_seed, args.sim_scenes))
-    aug = data.Augment(rotate=not args.no_rotate, zoom=tuple(args.zoom), shift=args.shift,
-                       noise=args.noise)
+    aug = data.Augment(rotate=not args.no_rotate, quarter_turns=args.quarter_turns,
+                       zoom=tuple(args.zoom), shift=args.shift, noise=args.noise)
 
     net = model.TFGrasp(in_chans=1, embed_dim=args.embed, shuffle=args.shuffle)
     opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
@@ -215,7 +218,8 @@ def run(args) -> dict:
     if last.exists():
         ck = torch.load(last, map_location="cpu", weights_only=False)
         for k, default in (("input_scale", 1.0), ("shuffle", False), ("angle_weight", 1.0),
-                           ("no_rotate", False), ("grasp_loss", "map")):
+                           ("no_rotate", False), ("grasp_loss", "map"),
+                           ("quarter_turns", False)):
             ck["config"].setdefault(k, default)  # written before these options existed
         if ck["config"] != config:
             diff = {k: (ck["config"].get(k), v) for k, v in config.items() if ck["config"].get(k) != v}
