@@ -63,9 +63,15 @@ RECIPES = {
     # c24s-norot-mix with the authors' rotations (multiples of 90 degrees) and a lower
     # learning rate (3e-4, 300-step warm-up; the authors train at 1e-4): on single boxes the
     # angle learnt under any-angle rotations at 1e-3 was lost again within 100 steps.
-    "c24s-quarter-mix": ["--embed", "24", "--steps", "3000", "--bf16", "--input-scale", "10",
+    # f32: bfloat16 autocast ran at 14 s a step here against 1.2-2 s for f32 (2026-12-23).
+    "c24s-quarter-mix": ["--embed", "24", "--steps", "3000", "--input-scale", "10",
                          "--shuffle", "--quarter-turns", "--lr", "3e-4", "--warmup", "300",
                          "--sim-scenes", "2000", "--sim-fraction", "0.5"],
+    # c24s-quarter-mix with rotations by any angle (on single boxes the angle is learnt under
+    # them at this learning rate: README "The learning rate").
+    "c24s-rot-mix": ["--embed", "24", "--steps", "3000", "--input-scale", "10", "--shuffle",
+                     "--lr", "3e-4", "--warmup", "300", "--sim-scenes", "2000",
+                     "--sim-fraction", "0.5"],
     "c48-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
 }
