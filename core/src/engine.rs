@@ -92,8 +92,9 @@ impl<'a> Model<'a> {
 
     /// Packs the int8 weights once, into `store`, in the panels `kernels`'
     /// int8 product takes, so that no product packs them again. Every kernel
-    /// set still computes the same bits; only `kernels`' product reads the
-    /// panels, others read the blob's rows. Does nothing where
+    /// set still computes the same bits; the products that take panels
+    /// (x86 AVX2 and AVX-512 VNNI: one layout) read them, others read the
+    /// blob's rows. Does nothing where
     /// [`Model::packed_groups`] is 0.
     pub fn pack_weights(
         &mut self,

@@ -61,8 +61,9 @@ impl PanelGroup {
     pub const ZERO: Self = Self([0; 64]);
 }
 
-/// An int8 matrix's rows packed once, before any product, for a kernel set
-/// that multiplies packed panels (the AVX-512 VNNI one): the matrix as blocks
+/// An int8 matrix's rows packed once, before any product, for the kernel
+/// sets that multiply packed panels (AVX2 and AVX-512 VNNI, which pack the
+/// same bytes and read each other's panels): the matrix as blocks
 /// of `block_rows` rows (one attention head's rows of `qkv`, one pixel's rows
 /// of the final expand, or the whole matrix), each block as
 /// `block_rows.div_ceil(16)` panels of 16 rows, each panel `panel_groups`
@@ -411,10 +412,25 @@ mod x86 {
     //! int8 widens 16 values to i16 and multiplies pairs into i32 lanes
     //! (`vpmaddwd`, no saturation possible: |i8 x i8| x 2 < 2^15 x 2), so the
     //! i32 sums are exact and equal the portable kernel's bit for bit.
+    //!
+    //! With packed [`Panels`] (the VNNI kernel's layout, packed by
+    //! [`pack_entry`] with the same bytes) int8 runs in outer-product form
+    //! instead: the input rows are widened to i16 once per call (padded with
+    //! zeros to a multiple of 4), and for each half panel (8 output columns)
+    //! each group's two 16-byte halves are zero-extended to i16 (`w + 128`,
+    //! 4 columns x 4 reduction steps each); each input row broadcasts its 4
+    //! widened values of the group and two `vpmaddwd` add them into the
+    //! row's two accumulators (lanes: column, pair of steps). 4 rows per
+    //! register block; one horizontal add per row and block pairs the lanes
+    //! into the 8 columns' sums, from which the offset's `128 * sum(a[r])` is
+    //! subtracted, as in the VNNI kernel (exact in i32), then the same float
+    //! epilogue as the portable kernel, 8 lanes at a time.
 
     use core::arch::x86_64::*;
+    use core::mem::MaybeUninit;
 
     use super::*;
+    use crate::config::{MAX_EMBED_DIM, MLP_RATIO, STAGES};
 
     /// Input rows per block.
     const R: usize = 4;
@@ -708,8 +724,274 @@ mod x86 {
         out: &mut [f32],
         acc: bool,
     ) {
+        let (k, n) = (w.cols, w.rows);
+        // Each panel the loop reads lies inside the packed groups (as in the
+        // VNNI kernel's check).
+        let panels_cover = |p: &Panels<'_>| {
+            (n <= p.block_rows || p.block_rows.is_multiple_of(PANEL))
+                && (n == 0
+                    || ((n - 1) / PANEL * p.panel_groups + p.first_group + k.div_ceil(4)
+                        <= p.groups.len()))
+        };
+        if let Some(p) = w.panels.as_ref() {
+            if k <= MAX_K
+                && a.len() >= m * k
+                && out.len() >= m * n
+                && s.len() >= m
+                && w.scales.len() >= n
+                && panels_cover(p)
+            {
+                // SAFETY: as for `f32_entry` (AVX2 and FMA); the bounds the
+                // panel product reads and writes were checked above.
+                return unsafe { gemm_i8_panels(a, s, m, w, p, out, acc) };
+            }
+        }
         // SAFETY: as for `f32_entry`; bounds are checked inside.
         unsafe { gemm_i8_avx2(a, s, m, w, out, acc) }
+    }
+
+    /// Output columns per packed panel.
+    const PANEL: usize = PANEL_ROWS;
+    /// Output columns per half panel (i32 lanes of one vector).
+    const HALF: usize = 8;
+    /// Input rows per register block of the panel product (two accumulators each).
+    const ROWS: usize = 4;
+    /// The longest reduction the packer takes (as the VNNI kernel's).
+    const MAX_K: usize = MLP_RATIO * (MAX_EMBED_DIM << (STAGES - 1));
+    /// i16 elements of the widened input rows' scratch (at least 4 rows of `MAX_K`).
+    const SCRATCH: usize = 4 * MAX_K;
+    /// The most input rows widened together.
+    const CHUNK_ROWS: usize = 64;
+
+    /// Packs `w` in blocks of `block_rows` rows into `out`: the bytes of the
+    /// VNNI kernel's packing (see [`Panels`]: group `g` of a panel holds
+    /// `w[c][4g..4g + 4] + 128` of its 16 rows `c`, 128 past the matrix;
+    /// rows past a block repeat its last row of the panel), so that either
+    /// product reads the other's panels. `None` if `out` is too short or a
+    /// row is longer than the kernels take.
+    pub(super) fn pack_entry<'p>(
+        w: &Matrix<'_, i8>,
+        block_rows: usize,
+        out: &'p mut [PanelGroup],
+    ) -> Option<Panels<'p>> {
+        let (rows, k) = (w.rows, w.cols);
+        let block_rows = block_rows.clamp(1, rows.max(1));
+        let needed = Panels::groups_for(rows, k, block_rows);
+        if k > MAX_K || out.len() < needed || (rows > 0 && w.data.len() < (rows - 1) * w.stride + k)
+        {
+            return None;
+        }
+        let panel_groups = k.div_ceil(64) * 16;
+        let mut at = 0;
+        for b0 in (0..rows).step_by(block_rows) {
+            let block_end = (b0 + block_rows).min(rows);
+            for p0 in (b0..b0 + block_rows).step_by(PANEL) {
+                let last = (p0 + PANEL).min(block_end).max(p0 + 1) - 1;
+                let panel = &mut out[at..at + panel_groups];
+                for c in 0..PANEL {
+                    let row = w.row((p0 + c).min(last).min(rows - 1));
+                    for (g, group) in panel.iter_mut().enumerate() {
+                        for j in 0..4 {
+                            let v = row.get(4 * g + j).copied().unwrap_or(0);
+                            group.0[4 * c + j] = (v as u8) ^ 0x80;
+                        }
+                    }
+                }
+                at += panel_groups;
+            }
+        }
+        Some(Panels {
+            groups: &out[..needed],
+            block_rows,
+            panel_groups,
+            first_group: 0,
+        })
+    }
+
+    /// Widens row `a` (`k` values) to i16 at `dst`, zeros up to `kp`;
+    /// returns `128 * sum(a)`, the offset the unsigned panels add.
+    ///
+    /// # Safety
+    /// AVX2 must be available; `a` valid for `k` reads, `dst` for `kp >= k` writes.
+    #[inline(always)]
+    unsafe fn widen(a: *const i8, k: usize, kp: usize, dst: *mut i16) -> i32 {
+        // SAFETY (whole body): loads below `k`, stores below `kp`.
+        unsafe {
+            let ones = _mm256_set1_epi16(1);
+            let mut sum = _mm256_setzero_si256();
+            let mut p = 0;
+            while p + 16 <= k {
+                let v = _mm256_cvtepi8_epi16(_mm_loadu_si128(a.add(p).cast()));
+                _mm256_storeu_si256(dst.add(p).cast(), v);
+                sum = _mm256_add_epi32(sum, _mm256_madd_epi16(v, ones));
+                p += 16;
+            }
+            let mut total = hsum_epi32(sum);
+            while p < k {
+                let v = i16::from(*a.add(p));
+                *dst.add(p) = v;
+                total += i32::from(v);
+                p += 1;
+            }
+            while p < kp {
+                *dst.add(p) = 0;
+                p += 1;
+            }
+            total << 7
+        }
+    }
+
+    /// `RR` widened input rows (`aw[r]`, `4 * groups` values each) times the
+    /// half panel at `half` (group `g` at `half + 64 g`), finished into
+    /// `out` (row `r` at `out + r * n`, the first `cols` columns).
+    ///
+    /// # Safety
+    /// AVX2 must be available; each `aw[r]` valid for `4 * groups` reads,
+    /// `half` for 32 bytes at each of the `groups` groups (16-byte aligned);
+    /// `out + r * n` valid for reads and writes of `cols <= 8` floats, each `r < RR`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn half_block<const RR: usize>(
+        aw: [*const i16; RR],
+        groups: usize,
+        half: *const u8,
+        corr: [i32; RR],
+        a_scales: [f32; RR],
+        w_scales: __m256,
+        (cols, mask): (usize, __m256i),
+        out: *mut f32,
+        n: usize,
+        accumulate: bool,
+    ) {
+        // SAFETY (whole body): as documented.
+        unsafe {
+            let mut acc = [[_mm256_setzero_si256(); 2]; RR];
+            for g in 0..groups {
+                let gp = half.add(64 * g);
+                let w0 = _mm256_cvtepu8_epi16(_mm_load_si128(gp.cast()));
+                let w1 = _mm256_cvtepu8_epi16(_mm_load_si128(gp.add(16).cast()));
+                for r in 0..RR {
+                    let av = _mm256_set1_epi64x(aw[r].add(4 * g).cast::<i64>().read_unaligned());
+                    acc[r][0] = _mm256_add_epi32(acc[r][0], _mm256_madd_epi16(w0, av));
+                    acc[r][1] = _mm256_add_epi32(acc[r][1], _mm256_madd_epi16(w1, av));
+                }
+            }
+            for r in 0..RR {
+                // Lanes [c0 c1 c4 c5 | c2 c3 c6 c7], then in column order.
+                let pairs = _mm256_hadd_epi32(acc[r][0], acc[r][1]);
+                let sums = _mm256_permute4x64_epi64::<0b11_01_10_00>(pairs);
+                let sum = _mm256_sub_epi32(sums, _mm256_set1_epi32(corr[r]));
+                let scale = _mm256_mul_ps(_mm256_set1_ps(a_scales[r]), w_scales);
+                let v = _mm256_mul_ps(_mm256_cvtepi32_ps(sum), scale);
+                let dst = out.add(r * n);
+                if cols == HALF {
+                    let v = if accumulate {
+                        _mm256_add_ps(_mm256_loadu_ps(dst), v)
+                    } else {
+                        v
+                    };
+                    _mm256_storeu_ps(dst, v);
+                } else {
+                    let v = if accumulate {
+                        _mm256_add_ps(_mm256_maskload_ps(dst, mask), v)
+                    } else {
+                        v
+                    };
+                    _mm256_maskstore_ps(dst, mask, v);
+                }
+            }
+        }
+    }
+
+    /// The int8 product on packed panels (see the module docs).
+    ///
+    /// # Safety
+    /// AVX2 and FMA must be available; the bounds `i8_entry` checks for
+    /// panels must hold.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn gemm_i8_panels(
+        a: &[i8],
+        s: &[f32],
+        m: usize,
+        w: &Matrix<'_, i8>,
+        p: &Panels<'_>,
+        out: &mut [f32],
+        acc: bool,
+    ) {
+        let (k, n) = (w.cols, w.rows);
+        let groups = k.div_ceil(4);
+        let kp = 4 * groups;
+        let chunk = (SCRATCH / kp.max(1)).clamp(1, CHUNK_ROWS);
+        let mut scratch = MaybeUninit::<[i16; SCRATCH]>::uninit();
+        let aw = scratch.as_mut_ptr().cast::<i16>();
+        let (a_ptr, out_ptr) = (a.as_ptr(), out.as_mut_ptr());
+        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let mut i0 = 0;
+        while i0 < m {
+            let mm = chunk.min(m - i0);
+            let mut corr = [0i32; CHUNK_ROWS];
+            for (r, c) in corr[..mm].iter_mut().enumerate() {
+                // SAFETY: `i8_entry` checked that the m rows of `a` hold k
+                // elements; the scratch holds `chunk` rows of `kp`.
+                *c = unsafe { widen(a_ptr.add((i0 + r) * k), k, kp, aw.add(r * kp)) };
+            }
+            for col in (0..n).step_by(HALF) {
+                let cols = HALF.min(n - col);
+                let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(cols as i32), lane);
+                // SAFETY: `i8_entry` checked that the panels cover every
+                // group of the n columns (this half panel's 32 bytes of each
+                // of its `groups` groups; groups are 64-byte aligned) and that
+                // the scales cover n (the masked load reads `cols` of them).
+                let (half, w_scales) = unsafe {
+                    let panel = p
+                        .groups
+                        .as_ptr()
+                        .add(col / PANEL * p.panel_groups + p.first_group)
+                        .cast::<u8>();
+                    (
+                        panel.add(4 * (col % PANEL)),
+                        _mm256_maskload_ps(w.scales.as_ptr().add(col), mask),
+                    )
+                };
+                let mut i = 0;
+                while i < mm {
+                    let rr = ROWS.min(mm - i);
+                    let row = |r: usize| r.min(rr - 1);
+                    // SAFETY: rows i..i + rr of the widened chunk hold kp
+                    // values; `out` rows i0 + i..i0 + i + rr hold n elements
+                    // (`i8_entry`), of which columns col..col + cols are written.
+                    unsafe {
+                        let o = out_ptr.add((i0 + i) * n + col);
+                        macro_rules! block {
+                            ($r:literal) => {
+                                half_block::<$r>(
+                                    core::array::from_fn(|r| {
+                                        aw.add((i + row(r)) * kp).cast_const()
+                                    }),
+                                    groups,
+                                    half,
+                                    core::array::from_fn(|r| corr[i + row(r)]),
+                                    core::array::from_fn(|r| s[i0 + i + row(r)]),
+                                    w_scales,
+                                    (cols, mask),
+                                    o,
+                                    n,
+                                    acc,
+                                )
+                            };
+                        }
+                        match rr {
+                            4 => block!(4),
+                            3 => block!(3),
+                            2 => block!(2),
+                            _ => block!(1),
+                        }
+                    }
+                    i += rr;
+                }
+            }
+            i0 += mm;
+        }
     }
 }
 
@@ -2065,7 +2347,8 @@ mod arm_dsp {
 
 #[cfg(target_arch = "x86_64")]
 impl Kernels {
-    /// The kernels compiled with AVX2, FMA and F16C enabled.
+    /// The kernels compiled with AVX2, FMA and F16C enabled; the int8
+    /// product takes packed panels.
     ///
     /// # Safety
     /// The CPU must support AVX2, FMA and F16C (with `std`:
@@ -2077,7 +2360,7 @@ impl Kernels {
             f32: x86::f32_entry,
             f16: x86::f16_entry,
             i8: x86::i8_entry,
-            packs_i8: None,
+            packs_i8: Some(x86::pack_entry),
             float: FloatBuild::X86Avx2,
             i8_rows: |_| ROW_BLOCK,
         }
@@ -2588,13 +2871,58 @@ mod tests {
         }
     }
 
+    /// Every packing kernel set's panels, read by every packing set's
+    /// product (each reads the others' panels: one layout), give the
+    /// portable kernel's bits; every packer writes the same bytes.
     #[test]
     fn packed_panels_give_the_portable_bits() {
-        let Some(packer) = kernel_sets().find(|k| k.packs_i8.is_some()) else {
-            // Only the AVX-512 VNNI product takes panels; nothing else packs.
+        let packers: std::vec::Vec<Kernels> =
+            kernel_sets().filter(|k| k.packs_i8.is_some()).collect();
+        if packers.is_empty() {
+            // Only the x86 AVX2 and AVX-512 VNNI products take panels.
             assert!(kernel_sets().all(|k| k.packs_i8.is_none()));
             return;
-        };
+        }
+        for packer in &packers {
+            for reader in &packers {
+                packed_panels_case(packer, reader);
+            }
+        }
+    }
+
+    /// Packers of the same matrices write the same groups.
+    #[test]
+    fn packers_write_the_same_bytes() {
+        let packers: std::vec::Vec<Kernels> =
+            kernel_sets().filter(|k| k.packs_i8.is_some()).collect();
+        for (rows, cols, block) in [(72, 24, 24), (33, 70, 33), (40, 9, 8), (17, 1536, 17)] {
+            let stride = cols + 3;
+            let w: std::vec::Vec<i8> = values(rows * stride, 9)
+                .map(|v| (v * 128.0).clamp(-128.0, 127.0) as i8)
+                .collect();
+            let plain = Matrix {
+                rows,
+                cols,
+                stride,
+                data: &w,
+                scales: &[],
+                panels: None,
+            };
+            let mut first: Option<std::vec::Vec<PanelGroup>> = None;
+            for packer in &packers {
+                let mut store = std::vec![PanelGroup::ZERO; Panels::groups_for(rows, cols, block)];
+                let pack = packer.packs_i8.expect("packer");
+                assert!(pack(&plain, block, &mut store).is_some(), "{}", packer.name);
+                match &first {
+                    Some(f) => assert_eq!(f, &store, "{} rows {rows} cols {cols}", packer.name),
+                    None => first = Some(store),
+                }
+            }
+        }
+    }
+
+    /// [`packed_panels_give_the_portable_bits`] for panels of `packer` read by `reader`.
+    fn packed_panels_case(packer: &Kernels, reader: &Kernels) {
         let pack = packer.packs_i8.expect("packer");
         // (rows, cols, block rows): qkv with 24- and 48-wide heads, the final
         // expand of embed 24, whole matrices of odd sizes, a long reduction.
@@ -2667,20 +2995,28 @@ mod tests {
                     "rows {rows} cols {cols} view {i}"
                 );
                 let (n, k) = (view.rows, view.cols);
-                for m in [1, 8, 49, 70] {
-                    let a: std::vec::Vec<i8> =
+                for m in [1, 3, 8, 49, 70] {
+                    let mut a: std::vec::Vec<i8> =
                         values(m * k, 7).map(|v| (v * 127.0) as i8).collect();
+                    for v in a.iter_mut().step_by(7) {
+                        *v = -128;
+                    }
                     let s: std::vec::Vec<f32> = values(m, 8).map(|v| v.abs() + 0.01).collect();
-                    let mut reference = std::vec![0.5f32; m * n];
-                    (Kernels::PORTABLE.i8)(&a, &s, m, &view, &mut reference, true);
-                    let mut out = std::vec![0.5f32; m * n];
-                    (packer.i8)(&a, &s, m, &pv, &mut out, true);
-                    assert!(
-                        out.iter()
-                            .zip(&reference)
-                            .all(|(x, y)| x.to_bits() == y.to_bits()),
-                        "rows {rows} cols {cols} block {block} view {i} m {m}"
-                    );
+                    for accumulate in [false, true] {
+                        let mut reference = std::vec![0.5f32; m * n];
+                        (Kernels::PORTABLE.i8)(&a, &s, m, &view, &mut reference, accumulate);
+                        let mut out = std::vec![0.5f32; m * n];
+                        (reader.i8)(&a, &s, m, &pv, &mut out, accumulate);
+                        assert!(
+                            out.iter()
+                                .zip(&reference)
+                                .all(|(x, y)| x.to_bits() == y.to_bits()),
+                            "{} panels read by {}: rows {rows} cols {cols} block {block} \
+                             view {i} m {m} accumulate {accumulate}",
+                            packer.name,
+                            reader.name
+                        );
+                    }
                 }
             }
         }

@@ -316,8 +316,9 @@ impl<'b> Detector<'b> {
     /// As [`Detector::new`], with the int8 weights packed once into `store`
     /// ([`Detector::panel_groups`] long) for [`best_kernels`]' product, so
     /// that no product packs them again. Other kernel sets
-    /// ([`Detector::set_kernels`]) read the blob's rows; every set gives the
-    /// same bits.
+    /// ([`Detector::set_kernels`]) read the panels where their product takes
+    /// them (the x86 AVX2 and AVX-512 VNNI sets share one layout), else the
+    /// blob's rows; every set gives the same bits.
     pub fn with_panels(bytes: &'b [u8], store: &'b mut [PanelGroup]) -> Result<Self, DetectError> {
         let mut detector = Self::new(bytes)?;
         detector

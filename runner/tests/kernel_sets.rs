@@ -56,7 +56,8 @@ fn assert_kernel_sets_agree(blob: &[u8], label: &str) {
         ..DetectOptions::default()
     };
     // The weights packed for the fastest set's product where it takes packed
-    // panels; the other sets read the blob's rows.
+    // panels; the other sets read them where they take panels (AVX2 and
+    // VNNI share the layout), else the blob's rows.
     let mut store = vec![PanelGroup::ZERO; Detector::panel_groups(blob).expect("model")];
     let packs = kernel_sets().last().is_some_and(|k| k.packs_i8.is_some());
     assert_eq!(
