@@ -248,6 +248,8 @@ struct LayerBufs<'b, N: Numerics> {
 
 #[cfg(target_arch = "x86_64")]
 mod x86;
+#[cfg(target_arch = "x86_64")]
+mod x86_avx2;
 
 /// A deterministic pseudo-random generator of test inputs (xorshift from
 /// `seed`, which must not be 0): each call gives a value in `[-amp, amp]`.
@@ -279,6 +281,21 @@ fn avx512_floats(kernels: &Kernels) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         kernels.float_build() == FloatBuild::X86Avx512
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = kernels;
+        false
+    }
+}
+
+/// Whether the float steps run in an x86 vector build, AVX2 or AVX-512
+/// (where the x86 window attention runs, in the build's vector width).
+#[inline(always)]
+fn x86_vector_floats(kernels: &Kernels) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        kernels.float_build() == FloatBuild::X86Avx2 || avx512_floats(kernels)
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -572,7 +589,8 @@ fn window_tokens(
 /// target's vector width.
 ///
 /// With `head_bias` (the head's relative-position biases, contiguous) the
-/// x86 AVX-512 head runs it (same bits); without, the portable loops.
+/// x86 head runs it (same bits): the AVX-512 one with `avx512`, else the
+/// AVX2 one; without, the portable loops.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn window_head<N: Numerics>(
@@ -586,7 +604,7 @@ fn window_head<N: Numerics>(
     window_out: &mut [N::KernelIn],
     dim: usize,
     inv_att: f32,
-    (head_bias, shifted): (Option<&[f32; RELATIVE]>, bool),
+    (head_bias, shifted, avx512): (Option<&[f32; RELATIVE]>, bool, bool),
 ) {
     let n = WINDOW_TOKENS;
     let (q, rest) = qkv.split_at_mut(n * hd);
@@ -597,13 +615,21 @@ fn window_head<N: Numerics>(
         *x *= q_scale;
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (head_bias, shifted);
+    let _ = (head_bias, shifted, avx512);
     #[cfg(target_arch = "x86_64")]
     if let Some(head_bias) = head_bias {
         let p = &mut scores[..n * n];
-        // SAFETY: `head_bias` is only given with the AVX-512 float build
-        // (`attention`), whose kernels require AVX-512 F.
-        if unsafe { x86::head(q, kt, v, hd, head_bias, region, shifted, p) } {
+        // SAFETY: `head_bias` is only given with the x86 vector float
+        // builds (`attention`): `avx512` with the AVX-512 one, whose kernels
+        // require AVX-512 F, else the AVX2 one, whose kernels require AVX2.
+        let done = unsafe {
+            if avx512 {
+                x86::head(q, kt, v, hd, head_bias, region, shifted, p)
+            } else {
+                x86_avx2::head(q, kt, v, hd, head_bias, region, shifted, p)
+            }
+        };
+        if done {
             for r in 0..n {
                 kernel_row::<N>(
                     &q[r * hd..][..hd],
@@ -948,12 +974,13 @@ fn attention<N: Numerics>(
     let s_att = ctx.scales.scale(pt(BlockSite::Attention));
     let att_scales = [s_att; WINDOW_TOKENS];
     let windows = side / WINDOW;
-    // The AVX-512 head takes each head's biases contiguously: gathered once per block.
+    // The x86 heads take each head's biases contiguously: gathered once per block.
     #[cfg(target_arch = "x86_64")]
     let head_biases =
-        avx512_floats(ctx.kernels).then(|| x86::head_biases(blk.relative_bias, heads));
+        x86_vector_floats(ctx.kernels).then(|| x86::head_biases(blk.relative_bias, heads));
     #[cfg(not(target_arch = "x86_64"))]
     let head_biases: Option<[[f32; RELATIVE]; 0]> = None;
+    let avx512 = avx512_floats(ctx.kernels);
     for wr in 0..windows {
         for wc in 0..windows {
             let (token, region) = window_tokens(wr, wc, side, shifted);
@@ -998,10 +1025,10 @@ fn attention<N: Numerics>(
                 }
                 let kt = &mut bufs.qkv[n * hd..][..n * hd];
                 #[cfg(target_arch = "x86_64")]
-                // SAFETY: the head biases exist only in the AVX-512 float
-                // build, whose kernels require AVX-512 F.
-                let transposed = head_biases.is_some()
-                    && unsafe { x86::transpose_keys(&bufs.tile_out[..n * hd], hd, kt) };
+                // SAFETY: `avx512` is only set with the AVX-512 float build,
+                // whose kernels require AVX-512 F.
+                let transposed =
+                    avx512 && unsafe { x86::transpose_keys(&bufs.tile_out[..n * hd], hd, kt) };
                 #[cfg(not(target_arch = "x86_64"))]
                 let transposed = false;
                 if !transposed {
@@ -1022,7 +1049,7 @@ fn attention<N: Numerics>(
                     bufs.window_out,
                     dim,
                     1.0 / s_att,
-                    (head_biases.as_ref().and_then(|b| b.get(h)), shifted),
+                    (head_biases.as_ref().and_then(|b| b.get(h)), shifted, avx512),
                 );
             }
             // The attention output exists only as kernel input; rebuild f32

@@ -41,7 +41,7 @@ const MAX_HD: usize = 64;
 
 /// `REL[t1][t2]`: the relative-position index of query `t1` and key `t2`
 /// (lanes past 48 index 0).
-static REL: [[i32; V * 16]; N] = {
+pub(super) static REL: [[i32; V * 16]; N] = {
     let mut t = [[0i32; V * 16]; N];
     let mut t1 = 0;
     while t1 < N {
