@@ -1112,9 +1112,10 @@ struct RowWidths {
 /// int8 kernel's passes over the weights ([`Kernels::i8_pass_rows`]) take
 /// the same rows at every one of them, the most rows up to it that are a
 /// whole number of passes (6 with the DSP kernel's 6-row passes, where 8
-/// would run as two 4-row passes); with the AVX-512 VNNI kernels
-/// (which pack each weight panel once per product, so blocks of 8 rows
-/// repack a layer's weights every 8 tokens) as many whole tiles, up to
+/// would run as two 4-row passes); with the x86 vector kernels (AVX2 and
+/// AVX-512 VNNI, whose products on packed panels pay a fixed cost per call
+/// and per weight panel, and without panels pack each weight panel once per
+/// product) as many whole tiles, up to
 /// [`WIDE_ROWS`], as the buffers hold at `widths`: f32 rows in the
 /// attention's `qkv` scratch (idle outside the attention), kernel input in
 /// `tile_out`. In int8 that is 32 rows in stage 0 and 16 in stage 1; the
@@ -1126,7 +1127,7 @@ fn block_rows<N: Numerics>(
     widths: RowWidths,
     reductions: &[usize],
 ) -> usize {
-    if !avx512_floats(kernels) {
+    if !x86_vector_floats(kernels) {
         if N::PRECISION != Precision::Int8 {
             return TILE_ROWS;
         }
@@ -1760,6 +1761,9 @@ fn encoder_decoder<N: Numerics>(
 /// The AVX-512 heads, whose square root is `libm::sqrtf`'s, not micromath's.
 #[cfg(all(target_arch = "x86_64", not(feature = "micromath-invsqrt")))]
 mod x86_heads;
+/// The AVX2 heads (as [`x86_heads`], without the angle).
+#[cfg(all(target_arch = "x86_64", not(feature = "micromath-invsqrt")))]
+mod x86_heads_avx2;
 
 /// Pixels per [`FoldedHeads::apply`]: a whole number of [`TILE_ROWS`] tiles
 /// and of AVX-512 blocks.
@@ -1805,14 +1809,14 @@ impl FoldedHeads {
     /// The four head outputs of the first pixels (at most [`HEAD_PIXELS`])
     /// of the `c`-wide rows of `x` into `out`, as [`Self::apply_rows`]
     /// computes them, and their angles (`postprocess::pixel_angle`) into
-    /// `angles` (in AVX-512 with `avx512`, the same bits); returns how many
-    /// pixels it did.
+    /// `angles` (in AVX-512 with `avx512`, the outputs in AVX2 with `avx2`;
+    /// the same bits); returns how many pixels it did.
     #[inline(always)]
     fn apply(
         &self,
         x: &[f32],
         eps: f32,
-        avx512: bool,
+        (avx512, avx2): (bool, bool),
         out: &mut [[f32; 4]; HEAD_PIXELS],
         angles: &mut [f32; HEAD_PIXELS],
     ) -> usize {
@@ -1820,7 +1824,7 @@ impl FoldedHeads {
         let pixels = (x.len() / c).min(HEAD_PIXELS);
         let x = &x[..pixels * c];
         #[cfg(not(all(target_arch = "x86_64", not(feature = "micromath-invsqrt"))))]
-        let _ = avx512;
+        let _ = (avx512, avx2);
         #[cfg(all(target_arch = "x86_64", not(feature = "micromath-invsqrt")))]
         if avx512 {
             let mut block = [[0.0f32; x86_heads::BLOCK]; 4];
@@ -1840,6 +1844,29 @@ impl FoldedHeads {
                 done += n;
             }
             if done == pixels {
+                return pixels;
+            }
+        }
+        #[cfg(all(target_arch = "x86_64", not(feature = "micromath-invsqrt")))]
+        if avx2 {
+            let mut block = [[0.0f32; x86_heads_avx2::BLOCK]; 4];
+            let mut done = 0;
+            for rows in x.chunks(x86_heads_avx2::BLOCK * c) {
+                let n = rows.len() / c;
+                // SAFETY: `avx2` is only set with the AVX2 float build, whose
+                // kernels require AVX2.
+                if !unsafe { x86_heads_avx2::apply_block(self, rows, n, eps, &mut block) } {
+                    break;
+                }
+                for (r, o) in out[done..done + n].iter_mut().enumerate() {
+                    *o = core::array::from_fn(|j| block[j][r]);
+                }
+                done += n;
+            }
+            if done == pixels {
+                for (a, v) in angles.iter_mut().zip(&out[..pixels]) {
+                    *a = crate::postprocess::pixel_angle(v[1], v[2]);
+                }
                 return pixels;
             }
         }
@@ -1980,6 +2007,7 @@ fn heads<N: Numerics>(
     let map = ctx.scales.maps();
     let folded = FoldedHeads::new(&net.up.norm, net.heads, c);
     let avx512 = avx512_floats(ctx.kernels);
+    let avx2 = x86_vector_floats(ctx.kernels) && !avx512;
     let layout = cfg.expand_layout;
     let tokens = GRID * GRID;
     let mut start = 0;
@@ -2018,7 +2046,7 @@ fn heads<N: Numerics>(
                 out,
                 false,
             );
-            if !avx512 {
+            if !avx512 && !avx2 {
                 // The portable build: a tile of pixels at a time straight to
                 // the planes, without `apply`'s copies.
                 for (t, tile) in out.chunks(TILE_ROWS * c).enumerate() {
@@ -2043,7 +2071,7 @@ fn heads<N: Numerics>(
             while r0 < m {
                 let mut v = [[0.0f32; 4]; HEAD_PIXELS];
                 let mut angles = [0.0f32; HEAD_PIXELS];
-                let n = folded.apply(&out[r0 * c..], ctx.eps, avx512, &mut v, &mut angles);
+                let n = folded.apply(&out[r0 * c..], ctx.eps, (avx512, avx2), &mut v, &mut angles);
                 for (r, (v, a)) in v.iter().zip(angles).take(n).enumerate() {
                     let p = layout.output_index(start + r0 + r, q, GRID, 4);
                     if ctx.observes {
