@@ -248,6 +248,8 @@ struct LayerBufs<'b, N: Numerics> {
 
 #[cfg(target_arch = "x86_64")]
 mod x86;
+#[cfg(target_arch = "x86_64")]
+mod x86_avx2;
 
 /// A deterministic pseudo-random generator of test inputs (xorshift from
 /// `seed`, which must not be 0): each call gives a value in `[-amp, amp]`.
@@ -279,6 +281,21 @@ fn avx512_floats(kernels: &Kernels) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         kernels.float_build() == FloatBuild::X86Avx512
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = kernels;
+        false
+    }
+}
+
+/// Whether the float steps run in an x86 vector build, AVX2 or AVX-512
+/// (where the x86 window attention runs, in the build's vector width).
+#[inline(always)]
+fn x86_vector_floats(kernels: &Kernels) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        kernels.float_build() == FloatBuild::X86Avx2 || avx512_floats(kernels)
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -572,7 +589,8 @@ fn window_tokens(
 /// target's vector width.
 ///
 /// With `head_bias` (the head's relative-position biases, contiguous) the
-/// x86 AVX-512 head runs it (same bits); without, the portable loops.
+/// x86 head runs it (same bits): the AVX-512 one with `avx512`, else the
+/// AVX2 one; without, the portable loops.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn window_head<N: Numerics>(
@@ -586,7 +604,7 @@ fn window_head<N: Numerics>(
     window_out: &mut [N::KernelIn],
     dim: usize,
     inv_att: f32,
-    (head_bias, shifted): (Option<&[f32; RELATIVE]>, bool),
+    (head_bias, shifted, avx512): (Option<&[f32; RELATIVE]>, bool, bool),
 ) {
     let n = WINDOW_TOKENS;
     let (q, rest) = qkv.split_at_mut(n * hd);
@@ -597,13 +615,21 @@ fn window_head<N: Numerics>(
         *x *= q_scale;
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (head_bias, shifted);
+    let _ = (head_bias, shifted, avx512);
     #[cfg(target_arch = "x86_64")]
     if let Some(head_bias) = head_bias {
         let p = &mut scores[..n * n];
-        // SAFETY: `head_bias` is only given with the AVX-512 float build
-        // (`attention`), whose kernels require AVX-512 F.
-        if unsafe { x86::head(q, kt, v, hd, head_bias, region, shifted, p) } {
+        // SAFETY: `head_bias` is only given with the x86 vector float
+        // builds (`attention`): `avx512` with the AVX-512 one, whose kernels
+        // require AVX-512 F, else the AVX2 one, whose kernels require AVX2.
+        let done = unsafe {
+            if avx512 {
+                x86::head(q, kt, v, hd, head_bias, region, shifted, p)
+            } else {
+                x86_avx2::head(q, kt, v, hd, head_bias, region, shifted, p)
+            }
+        };
+        if done {
             for r in 0..n {
                 kernel_row::<N>(
                     &q[r * hd..][..hd],
@@ -948,12 +974,13 @@ fn attention<N: Numerics>(
     let s_att = ctx.scales.scale(pt(BlockSite::Attention));
     let att_scales = [s_att; WINDOW_TOKENS];
     let windows = side / WINDOW;
-    // The AVX-512 head takes each head's biases contiguously: gathered once per block.
+    // The x86 heads take each head's biases contiguously: gathered once per block.
     #[cfg(target_arch = "x86_64")]
     let head_biases =
-        avx512_floats(ctx.kernels).then(|| x86::head_biases(blk.relative_bias, heads));
+        x86_vector_floats(ctx.kernels).then(|| x86::head_biases(blk.relative_bias, heads));
     #[cfg(not(target_arch = "x86_64"))]
     let head_biases: Option<[[f32; RELATIVE]; 0]> = None;
+    let avx512 = avx512_floats(ctx.kernels);
     for wr in 0..windows {
         for wc in 0..windows {
             let (token, region) = window_tokens(wr, wc, side, shifted);
@@ -998,10 +1025,10 @@ fn attention<N: Numerics>(
                 }
                 let kt = &mut bufs.qkv[n * hd..][..n * hd];
                 #[cfg(target_arch = "x86_64")]
-                // SAFETY: the head biases exist only in the AVX-512 float
-                // build, whose kernels require AVX-512 F.
-                let transposed = head_biases.is_some()
-                    && unsafe { x86::transpose_keys(&bufs.tile_out[..n * hd], hd, kt) };
+                // SAFETY: `avx512` is only set with the AVX-512 float build,
+                // whose kernels require AVX-512 F.
+                let transposed =
+                    avx512 && unsafe { x86::transpose_keys(&bufs.tile_out[..n * hd], hd, kt) };
                 #[cfg(not(target_arch = "x86_64"))]
                 let transposed = false;
                 if !transposed {
@@ -1022,7 +1049,7 @@ fn attention<N: Numerics>(
                     bufs.window_out,
                     dim,
                     1.0 / s_att,
-                    (head_biases.as_ref().and_then(|b| b.get(h)), shifted),
+                    (head_biases.as_ref().and_then(|b| b.get(h)), shifted, avx512),
                 );
             }
             // The attention output exists only as kernel input; rebuild f32
@@ -1085,9 +1112,10 @@ struct RowWidths {
 /// int8 kernel's passes over the weights ([`Kernels::i8_pass_rows`]) take
 /// the same rows at every one of them, the most rows up to it that are a
 /// whole number of passes (6 with the DSP kernel's 6-row passes, where 8
-/// would run as two 4-row passes); with the AVX-512 VNNI kernels
-/// (which pack each weight panel once per product, so blocks of 8 rows
-/// repack a layer's weights every 8 tokens) as many whole tiles, up to
+/// would run as two 4-row passes); with the x86 vector kernels (AVX2 and
+/// AVX-512 VNNI, whose products on packed panels pay a fixed cost per call
+/// and per weight panel, and without panels pack each weight panel once per
+/// product) as many whole tiles, up to
 /// [`WIDE_ROWS`], as the buffers hold at `widths`: f32 rows in the
 /// attention's `qkv` scratch (idle outside the attention), kernel input in
 /// `tile_out`. In int8 that is 32 rows in stage 0 and 16 in stage 1; the
@@ -1099,7 +1127,7 @@ fn block_rows<N: Numerics>(
     widths: RowWidths,
     reductions: &[usize],
 ) -> usize {
-    if !avx512_floats(kernels) {
+    if !x86_vector_floats(kernels) {
         if N::PRECISION != Precision::Int8 {
             return TILE_ROWS;
         }
@@ -1733,6 +1761,9 @@ fn encoder_decoder<N: Numerics>(
 /// The AVX-512 heads, whose square root is `libm::sqrtf`'s, not micromath's.
 #[cfg(all(target_arch = "x86_64", not(feature = "micromath-invsqrt")))]
 mod x86_heads;
+/// The AVX2 heads (as [`x86_heads`], without the angle).
+#[cfg(all(target_arch = "x86_64", not(feature = "micromath-invsqrt")))]
+mod x86_heads_avx2;
 
 /// Pixels per [`FoldedHeads::apply`]: a whole number of [`TILE_ROWS`] tiles
 /// and of AVX-512 blocks.
@@ -1778,14 +1809,14 @@ impl FoldedHeads {
     /// The four head outputs of the first pixels (at most [`HEAD_PIXELS`])
     /// of the `c`-wide rows of `x` into `out`, as [`Self::apply_rows`]
     /// computes them, and their angles (`postprocess::pixel_angle`) into
-    /// `angles` (in AVX-512 with `avx512`, the same bits); returns how many
-    /// pixels it did.
+    /// `angles` (in AVX-512 with `avx512`, the outputs in AVX2 with `avx2`;
+    /// the same bits); returns how many pixels it did.
     #[inline(always)]
     fn apply(
         &self,
         x: &[f32],
         eps: f32,
-        avx512: bool,
+        (avx512, avx2): (bool, bool),
         out: &mut [[f32; 4]; HEAD_PIXELS],
         angles: &mut [f32; HEAD_PIXELS],
     ) -> usize {
@@ -1793,7 +1824,7 @@ impl FoldedHeads {
         let pixels = (x.len() / c).min(HEAD_PIXELS);
         let x = &x[..pixels * c];
         #[cfg(not(all(target_arch = "x86_64", not(feature = "micromath-invsqrt"))))]
-        let _ = avx512;
+        let _ = (avx512, avx2);
         #[cfg(all(target_arch = "x86_64", not(feature = "micromath-invsqrt")))]
         if avx512 {
             let mut block = [[0.0f32; x86_heads::BLOCK]; 4];
@@ -1813,6 +1844,29 @@ impl FoldedHeads {
                 done += n;
             }
             if done == pixels {
+                return pixels;
+            }
+        }
+        #[cfg(all(target_arch = "x86_64", not(feature = "micromath-invsqrt")))]
+        if avx2 {
+            let mut block = [[0.0f32; x86_heads_avx2::BLOCK]; 4];
+            let mut done = 0;
+            for rows in x.chunks(x86_heads_avx2::BLOCK * c) {
+                let n = rows.len() / c;
+                // SAFETY: `avx2` is only set with the AVX2 float build, whose
+                // kernels require AVX2.
+                if !unsafe { x86_heads_avx2::apply_block(self, rows, n, eps, &mut block) } {
+                    break;
+                }
+                for (r, o) in out[done..done + n].iter_mut().enumerate() {
+                    *o = core::array::from_fn(|j| block[j][r]);
+                }
+                done += n;
+            }
+            if done == pixels {
+                for (a, v) in angles.iter_mut().zip(&out[..pixels]) {
+                    *a = crate::postprocess::pixel_angle(v[1], v[2]);
+                }
                 return pixels;
             }
         }
@@ -1953,6 +2007,7 @@ fn heads<N: Numerics>(
     let map = ctx.scales.maps();
     let folded = FoldedHeads::new(&net.up.norm, net.heads, c);
     let avx512 = avx512_floats(ctx.kernels);
+    let avx2 = x86_vector_floats(ctx.kernels) && !avx512;
     let layout = cfg.expand_layout;
     let tokens = GRID * GRID;
     let mut start = 0;
@@ -1991,7 +2046,7 @@ fn heads<N: Numerics>(
                 out,
                 false,
             );
-            if !avx512 {
+            if !avx512 && !avx2 {
                 // The portable build: a tile of pixels at a time straight to
                 // the planes, without `apply`'s copies.
                 for (t, tile) in out.chunks(TILE_ROWS * c).enumerate() {
@@ -2016,7 +2071,7 @@ fn heads<N: Numerics>(
             while r0 < m {
                 let mut v = [[0.0f32; 4]; HEAD_PIXELS];
                 let mut angles = [0.0f32; HEAD_PIXELS];
-                let n = folded.apply(&out[r0 * c..], ctx.eps, avx512, &mut v, &mut angles);
+                let n = folded.apply(&out[r0 * c..], ctx.eps, (avx512, avx2), &mut v, &mut angles);
                 for (r, (v, a)) in v.iter().zip(angles).take(n).enumerate() {
                     let p = layout.output_index(start + r0 + r, q, GRID, 4);
                     if ctx.observes {
