@@ -1117,8 +1117,8 @@ mod arm_dsp {
     //! 16-bit lanes (`SXTB16 ..., ROR #8`: bytes 1 and 3), and `SMLAD` adds
     //! both lane products to an i32 accumulator.
     //!
-    //! A block is 6 input rows (4 where the scratch does not hold 6, and for
-    //! the rows left over, see [`next_rows`]) against one weight row. The
+    //! A block is 6 input rows (4 for some of the rows left over, see
+    //! [`next_rows`]) against one weight row. The
     //! rows are expanded once (per call, for all `n` weight rows) into a
     //! scratch of 16-bit lanes, interleaved so that one pointer walks them:
     //! per 4 reduction steps (a "quad"), row `r`'s even lanes `(a0, a2)` then
@@ -1127,7 +1127,8 @@ mod arm_dsp {
     //! rows per 2 rows and 2 `SMLAD` per row: 18 instructions for 24
     //! multiply-adds in a 6-row block, in all 14 registers (13 for 16 in a
     //! 4-row block, in 12). Each weight row's first quad starts the sums
-    //! with `SMUAD`, then a computed jump enters a loop of eight quads where
+    //! with `SMUAD`, then a computed jump (`LDR PC` from the stack) enters a
+    //! loop of eight quads where
     //! the rest (an odd number) leaves a whole number of iterations; the
     //! loop's end test (the rows pointer against the rows' end) takes 2
     //! instructions in a 4-row block and 3 in a 6-row one (the end loaded
@@ -1149,21 +1150,18 @@ mod arm_dsp {
     const ROWS: usize = 4;
     /// Input rows of a wide block.
     const WIDE: usize = 6;
-    /// Longest reduction the stack scratch holds in 4-row blocks: embed 24's
-    /// widest (its deepest MLP's hidden layer, 768). Longer ones run the
-    /// portable kernel.
+    /// Longest reduction the stack scratch holds: embed 24's widest (its
+    /// deepest MLP's hidden layer, 768). Longer ones run the portable kernel.
     const MAX_K: usize = 768;
-    /// Words of the stack scratch: 4 rows' quads up to [`MAX_K`].
-    const SCRATCH: usize = MAX_K / 4 * 2 * ROWS;
-    /// Longest reduction of a 6-row block in the same scratch (512).
-    const WIDE_MAX_K: usize = SCRATCH / (2 * WIDE) * 4;
+    /// Words of the stack scratch: 6 rows' quads up to [`MAX_K`] (9 KiB).
+    const SCRATCH: usize = MAX_K / 4 * 2 * WIDE;
     /// Weight rows per call of the assembly loop.
     const COLS: usize = 64;
 
     /// Rows per pass over the weights for a reduction of `k`: 6 where the
-    /// DSP kernel runs 6-row blocks, else 4.
+    /// DSP kernel runs (6-row blocks), else 4 (the portable kernel's).
     pub(super) fn pass_rows(k: usize) -> usize {
-        if k.is_multiple_of(8) && (8..=WIDE_MAX_K).contains(&k) {
+        if k.is_multiple_of(8) && (8..=MAX_K).contains(&k) {
             WIDE
         } else {
             ROWS
@@ -1175,8 +1173,8 @@ mod arm_dsp {
     /// 6-row block costs 0.75 instructions a multiply-add, a 4-row one
     /// 0.8125, so 7 or 8 rows run as two 4-row blocks (8 rows' worth at
     /// 0.8125 against 6 + 4 at 0.75 and 0.8125) and 3 or 4 as one.
-    fn next_rows(rest: usize, wide: bool) -> usize {
-        if wide && (rest >= 9 || rest == 5 || rest == 6) {
+    fn next_rows(rest: usize) -> usize {
+        if rest >= 9 || rest == 5 || rest == 6 {
             WIDE.min(rest)
         } else {
             ROWS.min(rest)
@@ -1417,7 +1415,8 @@ mod arm_dsp {
             // holds
             //   [sp] the rows' start, [sp+4] skip, [sp+8] the end of the
             //   weight rows (w + cols * (4 * quads + skip)), [sp+12] the
-            //   entry into the loop (`MOV PC` ignores bit 0),
+            //   entry into the loop (with bit 0 set: `LDR PC` interworks, and
+            //   the loop is Thumb code),
             // and is popped before the end. Each loop ends: the rows pointer
             // advances 32 bytes a quad from its start, one quad, then
             // (quads - 1) % 8 (odd, so 1 to 7) from the entry, then eight at
@@ -1442,13 +1441,13 @@ mod arm_dsp {
                     "mul r0, r0, r12",
                     "adr r12, 1f",
                     "add r0, r0, r12",
+                    "orr r0, r0, #1",
                     "str r0, [sp, #12]",
                     "str r4, [sp]",
                     "str r3, [sp, #4]",
                     "3:",
                     quad4!(smuad),
-                    "ldr lr, [sp, #12]",
-                    "mov pc, lr",
+                    "ldr pc, [sp, #12]",
                     "1:",
                     quad4!(smlad),
                     quad4!(smlad),
@@ -1505,10 +1504,11 @@ mod arm_dsp {
             // stack frame below them (24 bytes, so 32 with r6/r7 and 8-byte
             // aligned as the AAPCS wants):
             //   [sp] the rows' start, [sp+4] skip, [sp+8] the end of the
-            //   weight rows, [sp+12] the entry into the loop, [sp+16] the
-            //   end of the rows (a + 48 * quads), [sp+20] the next sums,
-            // read into r8 and r9 (free between quads) for the jump, the end
-            // tests and the stores; it is popped before the end. The loops
+            //   weight rows, [sp+12] the entry into the loop (bit 0 set, as
+            //   in `dot4`), [sp+16] the end of the rows (a + 48 * quads),
+            //   [sp+20] the next sums,
+            // read into r8 and r9 (free between quads) for the end tests and
+            // the stores (the jump loads the entry into pc); it is popped before the end. The loops
             // end as in `dot4`, the rows pointer advancing 48 bytes a quad.
             // r0..r3 (sums), r8..r11 (the rows), r12 and lr (the weight
             // word) are declared clobbered; r4 and r5 are the two pointers.
@@ -1530,13 +1530,13 @@ mod arm_dsp {
                     "mul r0, r0, r12",
                     "adr r12, 1f",
                     "add r0, r0, r12",
+                    "orr r0, r0, #1",
                     "str r0, [sp, #12]",
                     "str r4, [sp]",
                     "str r3, [sp, #4]",
                     "3:",
                     quad6!(smuad),
-                    "ldr r8, [sp, #12]",
-                    "mov pc, r8",
+                    "ldr pc, [sp, #12]",
                     "1:",
                     quad6!(smlad),
                     quad6!(smlad),
@@ -1990,18 +1990,17 @@ mod arm_dsp {
 
     /// [`gemm_i8`] in blocks of 6 and 4 rows ([`next_rows`]; the caller
     /// checked that the operands cover the shapes and that `k` is a multiple
-    /// of 8 up to [`MAX_K`]). The stack scratch for the expanded rows is left
-    /// uninitialised: each block's [`expand`] writes all of it that
-    /// [`insn::dot`] reads.
+    /// of 8 up to [`MAX_K`]). The stack scratch for the expanded rows and
+    /// the sums are left uninitialised: each block's [`expand`] writes all
+    /// of the scratch that [`insn::dot`] reads, and `dot` writes the sums
+    /// that the epilogue reads.
     #[inline(never)]
     fn blocks(a: &[i8], s: &[f32], m: usize, w: &Matrix<'_, i8>, out: &mut [f32], acc: bool) {
-        let k = w.cols;
-        let wide = pass_rows(k) == WIDE;
         let mut scratch = [MaybeUninit::<u32>::uninit(); SCRATCH];
-        let mut sums = [0i32; WIDE * COLS];
+        let mut sums = [MaybeUninit::<i32>::uninit(); WIDE * COLS];
         let mut i = 0;
         while i < m {
-            let rows = next_rows(m - i, wide);
+            let rows = next_rows(m - i);
             if rows > ROWS {
                 block::<WIDE>(a, s, i, rows, w, out, acc, &mut scratch, &mut sums);
             } else {
@@ -2024,7 +2023,7 @@ mod arm_dsp {
         out: &mut [f32],
         acc: bool,
         scratch: &mut [MaybeUninit<u32>; SCRATCH],
-        sums: &mut [i32; WIDE * COLS],
+        sums: &mut [MaybeUninit<i32>; WIDE * COLS],
     ) {
         let (k, n) = (w.cols, w.rows);
         let quads = k / 4;
@@ -2046,11 +2045,14 @@ mod arm_dsp {
                     quads,
                     w.stride - k,
                     cols,
-                    sums.as_mut_ptr(),
+                    sums.as_mut_ptr().cast::<[i32; R]>(),
                 )
             };
             let scales = &w.scales[col..col + cols];
-            let sums = &sums[..cols];
+            // SAFETY: `insn::dot` wrote the first `cols` entries of `sums`
+            // (R initialised i32 each, the layout of `[i32; R]`).
+            let sums =
+                unsafe { core::slice::from_raw_parts(sums.as_ptr().cast::<[i32; R]>(), cols) };
             let out = &mut out[i * n + col..];
             if rows == R {
                 let sr = core::array::from_fn(|r| s[i + r]);
@@ -2699,9 +2701,19 @@ mod tests {
     }
 
     #[test]
+    fn dsp_kernel_passes_take_6_rows_up_to_its_scratch() {
+        for k in [8, 24, 512, 768] {
+            assert_eq!(arm_dsp::pass_rows(k), 6, "k = {k}");
+        }
+        for k in [4, 12, 772, 776] {
+            assert_eq!(arm_dsp::pass_rows(k), 4, "k = {k}");
+        }
+    }
+
+    #[test]
     fn dsp_int8_kernel_agrees_bit_for_bit() {
-        // Beyond the shared shapes: each scratch size at its limit (6-row
-        // blocks up to 512, 4-row ones up to 768), every remainder of the
+        // Beyond the shared shapes: the scratch at its limit (6-row blocks
+        // up to 768), every remainder of the
         // row blocks (m from 1 to 13), every entry into the 8-quad loop
         // (k = 8 to 64), and reductions past the scratch (the portable
         // fallback).
