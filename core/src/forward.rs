@@ -446,11 +446,43 @@ fn kernel_rows_scaled<N: Numerics>(
     }
 }
 
+/// `rows[i] += bias[i % width]` over the whole `bias.len()`-wide rows of
+/// `rows` (on an Arm FPU as assembly, `arm::add_bias`).
 #[inline(always)]
 fn add_bias(rows: &mut [f32], bias: &[f32]) {
+    #[cfg(tfgrasp_arm_fpu)]
+    arm::add_bias(rows, bias);
+    #[cfg(not(tfgrasp_arm_fpu))]
+    add_bias_portable(rows, bias);
+}
+
+/// [`add_bias`] as a Rust loop.
+#[inline(always)]
+fn add_bias_portable(rows: &mut [f32], bias: &[f32]) {
     for row in rows.chunks_exact_mut(bias.len()) {
         for (v, b) in row.iter_mut().zip(bias) {
             *v += b;
+        }
+    }
+}
+
+/// The MLP's hidden layer: `rows[i] = (rows[i] + bias[i % width]).max(0.0)`
+/// over the whole `bias.len()`-wide rows (on FPv5 as assembly,
+/// `arm::add_bias_relu`).
+#[inline(always)]
+fn add_bias_relu(rows: &mut [f32], bias: &[f32]) {
+    #[cfg(tfgrasp_arm_fpv5)]
+    arm::add_bias_relu(rows, bias);
+    #[cfg(not(tfgrasp_arm_fpv5))]
+    add_bias_relu_portable(rows, bias);
+}
+
+/// [`add_bias_relu`] as a Rust loop.
+#[inline(always)]
+fn add_bias_relu_portable(rows: &mut [f32], bias: &[f32]) {
+    for row in rows.chunks_exact_mut(bias.len()) {
+        for (v, b) in row.iter_mut().zip(bias) {
+            *v = (*v + b).max(0.0);
         }
     }
 }
@@ -1193,11 +1225,7 @@ fn mlp<N: Numerics>(
             h,
             false,
         );
-        for hr in h.chunks_exact_mut(hidden) {
-            for (v, b) in hr.iter_mut().zip(blk.fc1.bias) {
-                *v = (*v + b).max(0.0);
-            }
-        }
+        add_bias_relu(h, blk.fc1.bias);
         ctx.observe_rows(pt(BlockSite::Hidden), h, hidden, |r| start + r);
         // The f32 hidden layer becomes kernel input, then its buffer takes the output.
         let (h, h_in): (&mut [f32], &mut [N::KernelIn]) = if wide {

@@ -365,3 +365,83 @@ pub(super) fn bias_mask_max_row(
         )
     }
 }
+
+/// `x + b` for each element `x` of the `bias.len()`-wide rows of `rows` and
+/// `b` of `bias` (a product's bias; with `$relu`, then `f32::max` with 0 as
+/// one `VMAXNM`, the MLP's hidden layer). Where the width is a multiple of 8,
+/// all rows run as assembly: per 8 elements one `VLDM` each of the row and
+/// the bias, 8 `VADD` (8 `VMAXNM`) and one `VSTM`, the bias pointer reset
+/// per row; otherwise the portable loop. The compiled loops (inlined into
+/// the forward pass) took 20.4 M instructions a frame more (embed 24 int8).
+macro_rules! bias_rows {
+    ($rows:expr, $bias:expr, $portable:expr $(, $relu:literal)?) => {{
+        let (rows, bias): (&mut [f32], &[f32]) = ($rows, $bias);
+        let width = bias.len();
+        let count = rows.len().checked_div(width).unwrap_or(0);
+        if width.is_multiple_of(8) && count > 0 {
+            // SAFETY: `count >= 1` rows of `width / 8 >= 1` iterations read
+            // and write 8 floats of `rows` each (`count * width <=
+            // rows.len()` elements from its start) and read 8 of `bias`
+            // (its `width` elements from the start, per row). FPU registers
+            // s0-s16 are declared clobbered (d0-d8); no stack use.
+            unsafe {
+                core::arch::asm!(
+                    "vmov s16, {zero}",
+                    "1:",
+                    "mov {b}, {b0}",
+                    "mov {n}, {q}",
+                    "2:",
+                    "vldm {x}, {{s0-s7}}",
+                    "vldmia {b}!, {{s8-s15}}",
+                    "vadd.f32 s0, s0, s8",
+                    "vadd.f32 s1, s1, s9",
+                    "vadd.f32 s2, s2, s10",
+                    "vadd.f32 s3, s3, s11",
+                    "vadd.f32 s4, s4, s12",
+                    "vadd.f32 s5, s5, s13",
+                    "vadd.f32 s6, s6, s14",
+                    "vadd.f32 s7, s7, s15",
+                    $($relu,)?
+                    "vstmia {x}!, {{s0-s7}}",
+                    "subs {n}, {n}, #1",
+                    "bne 2b",
+                    "subs {r}, {r}, #1",
+                    "bne 1b",
+                    zero = in(reg) 0u32,
+                    b0 = in(reg) bias.as_ptr(),
+                    q = in(reg) width / 8,
+                    x = inout(reg) rows.as_mut_ptr() => _,
+                    r = inout(reg) count => _,
+                    b = out(reg) _,
+                    n = out(reg) _,
+                    out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                    out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                    out("d8") _,
+                    options(nostack),
+                );
+            }
+        } else {
+            $portable(rows, bias);
+        }
+    }};
+}
+
+/// `rows[i] += bias[i % width]` row by row, as [`bias_rows`] describes. Not
+/// inlined (flash).
+#[inline(never)]
+pub(super) fn add_bias(rows: &mut [f32], bias: &[f32]) {
+    bias_rows!(rows, bias, super::add_bias_portable)
+}
+
+/// `rows[i] = (rows[i] + bias[i % width]).max(0.0)` row by row, as
+/// [`bias_rows`] describes. Not inlined (flash).
+#[cfg(tfgrasp_arm_fpv5)]
+#[inline(never)]
+pub(super) fn add_bias_relu(rows: &mut [f32], bias: &[f32]) {
+    bias_rows!(
+        rows,
+        bias,
+        super::add_bias_relu_portable,
+        "vmaxnm.f32 s0, s0, s16\nvmaxnm.f32 s1, s1, s16\nvmaxnm.f32 s2, s2, s16\nvmaxnm.f32 s3, s3, s16\nvmaxnm.f32 s4, s4, s16\nvmaxnm.f32 s5, s5, s16\nvmaxnm.f32 s6, s6, s16\nvmaxnm.f32 s7, s7, s16"
+    )
+}
