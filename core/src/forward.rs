@@ -205,10 +205,7 @@ impl<'b, N: Numerics> Tokens<'b, N> {
         let dim = bias.len().max(1);
         for (r, row) in rows.chunks_exact_mut(dim).enumerate() {
             let t = token(r);
-            let scale = self.scale(t);
-            for ((o, a), b) in row.iter_mut().zip(&self.acts[t * dim..][..dim]).zip(bias) {
-                *o = N::load(*a, scale) + (*o + b);
-            }
+            N::residual_row(&self.acts[t * dim..][..dim], self.scale(t), bias, row);
         }
     }
 
@@ -2066,6 +2063,31 @@ fn heads<N: Numerics>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The bias steps (whose Arm assembly runs, per element, `VADD` of the
+    /// bias and for the ReLU `VMAXNM` with 0, the instruction `f32::max`
+    /// compiles to there) add bias element `i % width` to every row and
+    /// clamp at 0, widths a multiple of 8 (the assembly's) or not.
+    #[test]
+    fn bias_rows_add_the_bias_to_every_row() {
+        for width in [3, 8, 24, 29] {
+            let bias: std::vec::Vec<f32> = (0..width).map(|i| 0.25 * i as f32 - 1.0).collect();
+            let start: std::vec::Vec<f32> = (0..3 * width).map(|i| 0.5 - 0.01 * i as f32).collect();
+            let mut sum = start.clone();
+            add_bias(&mut sum, &bias);
+            let mut relu = start.clone();
+            add_bias_relu(&mut relu, &bias);
+            for (i, v) in start.iter().enumerate() {
+                let expected = v + bias[i % width];
+                assert_eq!(sum[i].to_bits(), expected.to_bits(), "width {width} i {i}");
+                assert_eq!(
+                    relu[i].to_bits(),
+                    expected.max(0.0).to_bits(),
+                    "width {width} i {i}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn walked_bias_indices_match_the_portable_loop() {

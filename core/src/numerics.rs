@@ -91,6 +91,14 @@ pub trait Numerics: 'static {
             *d = Self::load(*a, scale);
         }
     }
+    /// `out[i] = load(acts[i], scale) + (out[i] + bias[i])` (as far as all
+    /// three go): the residual update of one row of a layer's output.
+    #[inline(always)]
+    fn residual_row(acts: &[Self::Act], scale: f32, bias: &[f32], out: &mut [f32]) {
+        for ((o, a), b) in out.iter_mut().zip(acts).zip(bias) {
+            *o = Self::load(*a, scale) + (*o + b);
+        }
+    }
     /// The value a kernel input stands for.
     fn from_kernel(k: Self::KernelIn, scale: f32) -> f32;
     /// A stored activation as kernel input at the same scale.
@@ -406,6 +414,141 @@ pub fn dequantize_row(src: &[i8], scale: f32, dst: &mut [f32]) {
     }
 }
 
+/// `out[i] = f32::from(acts[i]) * scale + (out[i] + bias[i])` (as far as
+/// all three go): the int8 [`Numerics::residual_row`]. On an Arm FPU eight
+/// elements an iteration run as assembly (per 4: one word load, `SXTB`/`ASR`
+/// for the 4 bytes, 2-register `VMOV`s, 4 `VCVT.F32.S32`, which is exact for
+/// an i8, and 4 `VMUL`, as [`dequantize_row`]; per 8 one `VLDM` each of the
+/// outputs and the bias, 8 `VADD` of the bias, 8 of the dequantised
+/// residual, one `VSTM`); the rest of the row as the portable loop. Not
+/// inlined (flash).
+#[inline(never)]
+pub fn residual_row(acts: &[i8], scale: f32, bias: &[f32], out: &mut [f32]) {
+    let len = acts.len().min(bias.len()).min(out.len());
+    let full = if cfg!(tfgrasp_arm_fpu) { len & !7 } else { 0 };
+    #[cfg(tfgrasp_arm_fpu)]
+    if full > 0 {
+        // The 4 bytes of word `w` dequantised into FPU registers $f0..$f3.
+        macro_rules! word {
+            ($f0:literal, $f1:literal, $f2:literal, $f3:literal) => {
+                concat!(
+                    "ldr {w}, [{a}], #4\n",
+                    "sxtb {a0}, {w}\n",
+                    "sxtb {a1}, {w}, ror #8\n",
+                    "sxtb {a2}, {w}, ror #16\n",
+                    "asr {a3}, {w}, #24\n",
+                    "vmov ",
+                    $f0,
+                    ", ",
+                    $f1,
+                    ", {a0}, {a1}\n",
+                    "vmov ",
+                    $f2,
+                    ", ",
+                    $f3,
+                    ", {a2}, {a3}\n",
+                    "vcvt.f32.s32 ",
+                    $f0,
+                    ", ",
+                    $f0,
+                    "\n",
+                    "vcvt.f32.s32 ",
+                    $f1,
+                    ", ",
+                    $f1,
+                    "\n",
+                    "vcvt.f32.s32 ",
+                    $f2,
+                    ", ",
+                    $f2,
+                    "\n",
+                    "vcvt.f32.s32 ",
+                    $f3,
+                    ", ",
+                    $f3,
+                    "\n",
+                    "vmul.f32 ",
+                    $f0,
+                    ", ",
+                    $f0,
+                    ", s31\n",
+                    "vmul.f32 ",
+                    $f1,
+                    ", ",
+                    $f1,
+                    ", s31\n",
+                    "vmul.f32 ",
+                    $f2,
+                    ", ",
+                    $f2,
+                    ", s31\n",
+                    "vmul.f32 ",
+                    $f3,
+                    ", ",
+                    $f3,
+                    ", s31\n",
+                )
+            };
+        }
+        // SAFETY: `full / 8 >= 1` iterations read 8 bytes from `acts` (any
+        // alignment: the Cortex-M7 allows unaligned word loads) and 8 floats
+        // from `bias`, and read and write 8 floats of `out`, within the first
+        // `len` elements of each. FPU registers s0-s23 and s31 are declared
+        // clobbered (d0-d11, d15); no stack use.
+        unsafe {
+            core::arch::asm!(
+                "vmov s31, {scale}",
+                "2:",
+                "vldm {o}, {{s8-s15}}",
+                "vldmia {b}!, {{s16-s23}}",
+                "vadd.f32 s8, s8, s16",
+                "vadd.f32 s9, s9, s17",
+                "vadd.f32 s10, s10, s18",
+                "vadd.f32 s11, s11, s19",
+                "vadd.f32 s12, s12, s20",
+                "vadd.f32 s13, s13, s21",
+                "vadd.f32 s14, s14, s22",
+                "vadd.f32 s15, s15, s23",
+                word!("s0", "s1", "s2", "s3"),
+                word!("s4", "s5", "s6", "s7"),
+                "vadd.f32 s0, s0, s8",
+                "vadd.f32 s1, s1, s9",
+                "vadd.f32 s2, s2, s10",
+                "vadd.f32 s3, s3, s11",
+                "vadd.f32 s4, s4, s12",
+                "vadd.f32 s5, s5, s13",
+                "vadd.f32 s6, s6, s14",
+                "vadd.f32 s7, s7, s15",
+                "vstmia {o}!, {{s0-s7}}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                scale = in(reg) scale.to_bits(),
+                a = inout(reg) acts.as_ptr() => _,
+                b = inout(reg) bias.as_ptr() => _,
+                o = inout(reg) out.as_mut_ptr() => _,
+                n = inout(reg) full / 8 => _,
+                w = out(reg) _,
+                a0 = out(reg) _,
+                a1 = out(reg) _,
+                a2 = out(reg) _,
+                a3 = out(reg) _,
+                out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                out("d8") _, out("d9") _, out("d10") _, out("d11") _,
+                out("d15") _,
+                options(nostack),
+            );
+        }
+    }
+    for ((o, a), b) in out[full..len]
+        .iter_mut()
+        .zip(&acts[full..len])
+        .zip(&bias[full..len])
+    {
+        *o = f32::from(*a) * scale + (*o + b);
+    }
+}
+
 impl Numerics for Int8 {
     const PRECISION: Precision = Precision::Int8;
     type Weight = i8;
@@ -442,6 +585,16 @@ impl Numerics for Int8 {
         } else {
             for (d, a) in dst.iter_mut().zip(src) {
                 *d = Self::load(*a, scale);
+            }
+        }
+    }
+    #[inline(always)]
+    fn residual_row(acts: &[i8], scale: f32, bias: &[f32], out: &mut [f32]) {
+        if cfg!(tfgrasp_arm_fpu) {
+            residual_row(acts, scale, bias, out)
+        } else {
+            for ((o, a), b) in out.iter_mut().zip(acts).zip(bias) {
+                *o = Self::load(*a, scale) + (*o + b);
             }
         }
     }
@@ -627,6 +780,29 @@ mod tests {
                     check(src, inv, len, off, "row");
                     check(src, inv, len.saturating_sub(off % 3), off, "short dst");
                 }
+            }
+        }
+    }
+
+    /// [`residual_row`] (whose Arm assembly runs, per element, the
+    /// dequantising `VCVT`/`VMUL`, then `out + bias`, then their sum) is the
+    /// trait's residual update `load + (out + bias)` for every row length
+    /// (the 8-element iterations and the rest) and extreme activations.
+    #[test]
+    fn residual_row_is_the_residual_update() {
+        for len in 0..=27 {
+            let acts: std::vec::Vec<i8> = (0..len)
+                .map(|i| [-128, 127, -1, 0, 5, -77][i % 6])
+                .collect();
+            let bias: std::vec::Vec<f32> = (0..len).map(|i| 0.37 * i as f32 - 2.0).collect();
+            let start: std::vec::Vec<f32> =
+                (0..len).map(|i| 1.0e-3 * (i * i) as f32 - 0.1).collect();
+            let scale = 0.013;
+            let mut out = start.clone();
+            residual_row(&acts, scale, &bias, &mut out);
+            for i in 0..len {
+                let expected = f32::from(acts[i]) * scale + (start[i] + bias[i]);
+                assert_eq!(out[i].to_bits(), expected.to_bits(), "len {len} i {i}");
             }
         }
     }
