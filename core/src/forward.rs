@@ -764,9 +764,21 @@ fn scores_block<const R: usize>(
         *inv_sum = 1.0 / sum_by(n, |i| acc[i]);
     }
     // P transposed: column t1 + r holds row t1 + r's weights.
-    for (r, (acc, inv_sum)) in acc.iter().zip(inv_sum).enumerate() {
-        for (t2, a) in acc.iter().enumerate() {
-            scores[t2 * n + t1 + r] = a * inv_sum;
+    #[cfg(tfgrasp_arm_fpu)]
+    let written = match (
+        <&[[f32; WINDOW_TOKENS]; 3]>::try_from(&acc[..]),
+        <&[f32; 3]>::try_from(&inv_sum[..]),
+    ) {
+        (Ok(p), Ok(inv)) => arm::write_p3(p, inv, &mut scores[t1..]),
+        _ => false,
+    };
+    #[cfg(not(tfgrasp_arm_fpu))]
+    let written = false;
+    if !written {
+        for (r, (acc, inv_sum)) in acc.iter().zip(inv_sum).enumerate() {
+            for (t2, a) in acc.iter().enumerate() {
+                scores[t2 * n + t1 + r] = a * inv_sum;
+            }
         }
     }
     R
@@ -2063,6 +2075,37 @@ fn heads<N: Numerics>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A Rust model of `arm::write_p3`'s walk (7 groups of 7 keys, per key
+    /// the 3 rows' products into one column of 3, the column pointer 49
+    /// floats on) writes the portable loop's transposed P.
+    #[test]
+    fn write_p3_walk_writes_p_transposed() {
+        let n = WINDOW_TOKENS;
+        let p: [[f32; WINDOW_TOKENS]; 3] =
+            core::array::from_fn(|r| core::array::from_fn(|t| 0.01 * (r * n + t) as f32 + 0.003));
+        let inv = [0.7f32, 1.3, 0.11];
+        let t1 = 5;
+        let mut portable = std::vec![0.0f32; n * n];
+        for (r, (row, inv)) in p.iter().zip(inv).enumerate() {
+            for (t2, a) in row.iter().enumerate() {
+                portable[t2 * n + t1 + r] = a * inv;
+            }
+        }
+        let mut walked = std::vec![0.0f32; n * n];
+        let out = &mut walked[t1..];
+        let mut column = 0;
+        for group in 0..WINDOW {
+            for j in 0..7 {
+                for r in 0..3 {
+                    out[column + r] = p[r][7 * group + j] * inv[r];
+                }
+                column += 49;
+            }
+        }
+        assert_eq!(column, n * n);
+        assert_eq!(walked, portable);
+    }
 
     /// The bias steps (whose Arm assembly runs, per element, `VADD` of the
     /// bias and for the ReLU `VMAXNM` with 0, the instruction `f32::max`

@@ -445,3 +445,79 @@ pub(super) fn add_bias_relu(rows: &mut [f32], bias: &[f32]) {
         "vmaxnm.f32 s0, s0, s16\nvmaxnm.f32 s1, s1, s16\nvmaxnm.f32 s2, s2, s16\nvmaxnm.f32 s3, s3, s16\nvmaxnm.f32 s4, s4, s16\nvmaxnm.f32 s5, s5, s16\nvmaxnm.f32 s6, s6, s16\nvmaxnm.f32 s7, s7, s16"
     )
 }
+
+/// `out[t2 * 49 + r] = p[r][t2] * inv_sum[r]` for the 3 rows `r` of a
+/// softmax block and the 49 keys `t2`: P written transposed (a column of 3
+/// consecutive floats per key), at most 49 * 48 + 3 elements of `out` from
+/// its start. Per 7 keys one 7-float `VLDM` of each row, then per key 3
+/// `VMUL` into consecutive registers, one 3-float `VSTM` and the step to the
+/// next column (the compiled loops took 5.9 M instructions a frame more,
+/// embed 24 int8).
+/// Returns false (and writes nothing) where `out` is shorter. Not inlined
+/// (flash).
+#[inline(never)]
+pub(super) fn write_p3(
+    p: &[[f32; super::WINDOW_TOKENS]; 3],
+    inv_sum: &[f32; 3],
+    out: &mut [f32],
+) -> bool {
+    const N: usize = super::WINDOW_TOKENS;
+    const _: () = assert!(N == 7 * super::WINDOW && N * 4 == 196);
+    if out.len() < (N - 1) * N + 3 {
+        return false;
+    }
+    // Key j (0..7) of a group of 7: rows 0, 1, 2 in s$j, s(7 + j),
+    // s(14 + j), their products into s21..s23, stored at the column.
+    macro_rules! key {
+        ($a:literal, $b:literal, $c:literal) => {
+            concat!(
+                "vmul.f32 s21, ",
+                $a,
+                ", s28\n",
+                "vmul.f32 s22, ",
+                $b,
+                ", s29\n",
+                "vmul.f32 s23, ",
+                $c,
+                ", s30\n",
+                "vstm {o}, {{s21-s23}}\n",
+                "add {o}, {o}, #196\n",
+            )
+        };
+    }
+    // SAFETY: 7 iterations read 7 floats of each row of `p` (49 each) and
+    // write 3 floats at 7 columns 49 floats apart, the last at 48 * 49,
+    // within `out` (checked above); `inv_sum` is 3 floats. FPU registers
+    // s0-s23 and s28-s30 are declared clobbered (d0-d11, d14, d15); no
+    // stack use.
+    unsafe {
+        core::arch::asm!(
+            "vldm {inv}, {{s28-s30}}",
+            "2:",
+            "vldmia {a0}!, {{s0-s6}}",
+            "vldmia {a1}!, {{s7-s13}}",
+            "vldmia {a2}!, {{s14-s20}}",
+            key!("s0", "s7", "s14"),
+            key!("s1", "s8", "s15"),
+            key!("s2", "s9", "s16"),
+            key!("s3", "s10", "s17"),
+            key!("s4", "s11", "s18"),
+            key!("s5", "s12", "s19"),
+            key!("s6", "s13", "s20"),
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            inv = in(reg) inv_sum.as_ptr(),
+            a0 = inout(reg) p[0].as_ptr() => _,
+            a1 = inout(reg) p[1].as_ptr() => _,
+            a2 = inout(reg) p[2].as_ptr() => _,
+            o = inout(reg) out.as_mut_ptr() => _,
+            n = inout(reg) super::WINDOW => _,
+            out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+            out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+            out("d8") _, out("d9") _, out("d10") _, out("d11") _,
+            out("d14") _, out("d15") _,
+            options(nostack),
+        );
+    }
+    true
+}
