@@ -549,6 +549,80 @@ pub fn residual_row(acts: &[i8], scale: f32, bias: &[f32], out: &mut [f32]) {
     }
 }
 
+/// The eight running maxima of [`Int8::row_scale`] over the whole 8-element
+/// chunks of `row`: `lane j = max(lane j, |row[8 c + j]|)` from 0.
+#[cfg(not(tfgrasp_arm_fpv5))]
+#[inline(always)]
+fn abs_max_lanes_portable(row: &[f32]) -> [f32; 8] {
+    let mut lanes = [0.0f32; 8];
+    for chunk in row.chunks_exact(8) {
+        for (m, v) in lanes.iter_mut().zip(chunk) {
+            // A plain comparison (a single max instruction): the lanes
+            // start at 0 and `abs` is never -0, so this is `f32::max`.
+            let a = v.abs();
+            // On an Arm FPU `f32::max` is one `VMAXNM`, where the
+            // comparison takes three (`VCMP`, `VMRS`, `VSEL`).
+            *m = if cfg!(tfgrasp_arm_fpu) {
+                m.max(a)
+            } else if a > *m {
+                a
+            } else {
+                *m
+            };
+        }
+    }
+    lanes
+}
+
+/// The eight running maxima of [`Int8::row_scale`] over the whole 8-element
+/// chunks of `row` (`lane j = max(lane j, |row[8 c + j]|)` from 0, `f32::max`
+/// being one `VMAXNM` on FPv5) as assembly: per chunk one `VLDM`, 8 `VABS`
+/// and 8 `VMAXNM`. Not inlined (flash).
+#[cfg(tfgrasp_arm_fpv5)]
+#[inline(never)]
+fn abs_max_lanes(row: &[f32]) -> [f32; 8] {
+    let mut lanes = [0.0f32; 8];
+    let chunks = row.len() / 8;
+    if chunks > 0 {
+        // SAFETY: `chunks >= 1` iterations read 8 floats of `row` each,
+        // within its length; `lanes` (8 floats) is read and written. FPU
+        // registers s0-s15 are declared clobbered (d0-d7); no stack use.
+        unsafe {
+            core::arch::asm!(
+                "vldm {l}, {{s8-s15}}",
+                "2:",
+                "vldmia {x}!, {{s0-s7}}",
+                "vabs.f32 s0, s0",
+                "vabs.f32 s1, s1",
+                "vabs.f32 s2, s2",
+                "vabs.f32 s3, s3",
+                "vabs.f32 s4, s4",
+                "vabs.f32 s5, s5",
+                "vabs.f32 s6, s6",
+                "vabs.f32 s7, s7",
+                "vmaxnm.f32 s8, s8, s0",
+                "vmaxnm.f32 s9, s9, s1",
+                "vmaxnm.f32 s10, s10, s2",
+                "vmaxnm.f32 s11, s11, s3",
+                "vmaxnm.f32 s12, s12, s4",
+                "vmaxnm.f32 s13, s13, s5",
+                "vmaxnm.f32 s14, s14, s6",
+                "vmaxnm.f32 s15, s15, s7",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                "vstm {l}, {{s8-s15}}",
+                l = in(reg) lanes.as_mut_ptr(),
+                x = inout(reg) row.as_ptr() => _,
+                n = inout(reg) chunks => _,
+                out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                options(nostack),
+            );
+        }
+    }
+    lanes
+}
+
 impl Numerics for Int8 {
     const PRECISION: Precision = Precision::Int8;
     type Weight = i8;
@@ -608,26 +682,13 @@ impl Numerics for Int8 {
     }
     #[inline(always)]
     fn row_scale(row: &[f32]) -> f32 {
-        // Eight running maxima, so that the loop vectorises.
-        let mut lanes = [0.0f32; 8];
-        let mut chunks = row.chunks_exact(8);
-        for chunk in &mut chunks {
-            for (m, v) in lanes.iter_mut().zip(chunk) {
-                // A plain comparison (a single max instruction): the lanes
-                // start at 0 and `abs` is never -0, so this is `f32::max`.
-                let a = v.abs();
-                // On an Arm FPU `f32::max` is one `VMAXNM`, where the
-                // comparison takes three (`VCMP`, `VMRS`, `VSEL`).
-                *m = if cfg!(tfgrasp_arm_fpu) {
-                    m.max(a)
-                } else if a > *m {
-                    a
-                } else {
-                    *m
-                };
-            }
-        }
-        let tail = chunks
+        // Eight running maxima (so that the loop vectorises), then the rest.
+        #[cfg(tfgrasp_arm_fpv5)]
+        let lanes = abs_max_lanes(row);
+        #[cfg(not(tfgrasp_arm_fpv5))]
+        let lanes = abs_max_lanes_portable(row);
+        let tail = row
+            .chunks_exact(8)
             .remainder()
             .iter()
             .fold(0.0f32, |m, v| m.max(v.abs()));
@@ -781,6 +842,33 @@ mod tests {
                     check(src, inv, len.saturating_sub(off % 3), off, "short dst");
                 }
             }
+        }
+    }
+
+    /// The running maxima of [`Int8::row_scale`] as the host computes them
+    /// (a comparison) equal `f32::max` of the magnitudes per lane (what the
+    /// FPv5 assembly's `VABS` and `VMAXNM` compute), NaN, -0 and infinities
+    /// included.
+    #[test]
+    fn row_scale_lanes_are_f32_max_of_magnitudes() {
+        let specials = [
+            f32::NAN,
+            -0.0,
+            0.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            -3.5,
+            2.25,
+        ];
+        let row: std::vec::Vec<f32> = (0..43)
+            .map(|i| specials[i % specials.len()] * if i % 5 == 0 { 1.0 } else { 0.5 })
+            .collect();
+        let lanes = abs_max_lanes_portable(&row);
+        for (j, lane) in lanes.iter().enumerate() {
+            let expected = row
+                .chunks_exact(8)
+                .fold(0.0f32, |m, chunk| m.max(chunk[j].abs()));
+            assert_eq!(lane.to_bits(), expected.to_bits(), "lane {j}");
         }
     }
 
