@@ -205,10 +205,7 @@ impl<'b, N: Numerics> Tokens<'b, N> {
         let dim = bias.len().max(1);
         for (r, row) in rows.chunks_exact_mut(dim).enumerate() {
             let t = token(r);
-            let scale = self.scale(t);
-            for ((o, a), b) in row.iter_mut().zip(&self.acts[t * dim..][..dim]).zip(bias) {
-                *o = N::load(*a, scale) + (*o + b);
-            }
+            N::residual_row(&self.acts[t * dim..][..dim], self.scale(t), bias, row);
         }
     }
 
@@ -463,11 +460,43 @@ fn kernel_rows_scaled<N: Numerics>(
     }
 }
 
+/// `rows[i] += bias[i % width]` over the whole `bias.len()`-wide rows of
+/// `rows` (on an Arm FPU as assembly, `arm::add_bias`).
 #[inline(always)]
 fn add_bias(rows: &mut [f32], bias: &[f32]) {
+    #[cfg(tfgrasp_arm_fpu)]
+    arm::add_bias(rows, bias);
+    #[cfg(not(tfgrasp_arm_fpu))]
+    add_bias_portable(rows, bias);
+}
+
+/// [`add_bias`] as a Rust loop.
+#[inline(always)]
+fn add_bias_portable(rows: &mut [f32], bias: &[f32]) {
     for row in rows.chunks_exact_mut(bias.len()) {
         for (v, b) in row.iter_mut().zip(bias) {
             *v += b;
+        }
+    }
+}
+
+/// The MLP's hidden layer: `rows[i] = (rows[i] + bias[i % width]).max(0.0)`
+/// over the whole `bias.len()`-wide rows (on FPv5 as assembly,
+/// `arm::add_bias_relu`).
+#[inline(always)]
+fn add_bias_relu(rows: &mut [f32], bias: &[f32]) {
+    #[cfg(tfgrasp_arm_fpv5)]
+    arm::add_bias_relu(rows, bias);
+    #[cfg(not(tfgrasp_arm_fpv5))]
+    add_bias_relu_portable(rows, bias);
+}
+
+/// [`add_bias_relu`] as a Rust loop.
+#[inline(always)]
+fn add_bias_relu_portable(rows: &mut [f32], bias: &[f32]) {
+    for row in rows.chunks_exact_mut(bias.len()) {
+        for (v, b) in row.iter_mut().zip(bias) {
+            *v = (*v + b).max(0.0);
         }
     }
 }
@@ -761,9 +790,21 @@ fn scores_block<const R: usize>(
         *inv_sum = 1.0 / sum_by(n, |i| acc[i]);
     }
     // P transposed: column t1 + r holds row t1 + r's weights.
-    for (r, (acc, inv_sum)) in acc.iter().zip(inv_sum).enumerate() {
-        for (t2, a) in acc.iter().enumerate() {
-            scores[t2 * n + t1 + r] = a * inv_sum;
+    #[cfg(tfgrasp_arm_fpu)]
+    let written = match (
+        <&[[f32; WINDOW_TOKENS]; 3]>::try_from(&acc[..]),
+        <&[f32; 3]>::try_from(&inv_sum[..]),
+    ) {
+        (Ok(p), Ok(inv)) => arm::write_p3(p, inv, &mut scores[t1..]),
+        _ => false,
+    };
+    #[cfg(not(tfgrasp_arm_fpu))]
+    let written = false;
+    if !written {
+        for (r, (acc, inv_sum)) in acc.iter().zip(inv_sum).enumerate() {
+            for (t2, a) in acc.iter().enumerate() {
+                scores[t2 * n + t1 + r] = a * inv_sum;
+            }
         }
     }
     R
@@ -1221,11 +1262,7 @@ fn mlp<N: Numerics>(
             h,
             false,
         );
-        for hr in h.chunks_exact_mut(hidden) {
-            for (v, b) in hr.iter_mut().zip(blk.fc1.bias) {
-                *v = (*v + b).max(0.0);
-            }
-        }
+        add_bias_relu(h, blk.fc1.bias);
         ctx.observe_rows(pt(BlockSite::Hidden), h, hidden, |r| start + r);
         // The f32 hidden layer becomes kernel input, then its buffer takes the output.
         let (h, h_in): (&mut [f32], &mut [N::KernelIn]) = if wide {
@@ -2093,6 +2130,62 @@ fn heads<N: Numerics>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A Rust model of `arm::write_p3`'s walk (7 groups of 7 keys, per key
+    /// the 3 rows' products into one column of 3, the column pointer 49
+    /// floats on) writes the portable loop's transposed P.
+    #[test]
+    fn write_p3_walk_writes_p_transposed() {
+        let n = WINDOW_TOKENS;
+        let p: [[f32; WINDOW_TOKENS]; 3] =
+            core::array::from_fn(|r| core::array::from_fn(|t| 0.01 * (r * n + t) as f32 + 0.003));
+        let inv = [0.7f32, 1.3, 0.11];
+        let t1 = 5;
+        let mut portable = std::vec![0.0f32; n * n];
+        for (r, (row, inv)) in p.iter().zip(inv).enumerate() {
+            for (t2, a) in row.iter().enumerate() {
+                portable[t2 * n + t1 + r] = a * inv;
+            }
+        }
+        let mut walked = std::vec![0.0f32; n * n];
+        let out = &mut walked[t1..];
+        let mut column = 0;
+        for group in 0..WINDOW {
+            for j in 0..7 {
+                for r in 0..3 {
+                    out[column + r] = p[r][7 * group + j] * inv[r];
+                }
+                column += 49;
+            }
+        }
+        assert_eq!(column, n * n);
+        assert_eq!(walked, portable);
+    }
+
+    /// The bias steps (whose Arm assembly runs, per element, `VADD` of the
+    /// bias and for the ReLU `VMAXNM` with 0, the instruction `f32::max`
+    /// compiles to there) add bias element `i % width` to every row and
+    /// clamp at 0, widths a multiple of 8 (the assembly's) or not.
+    #[test]
+    fn bias_rows_add_the_bias_to_every_row() {
+        for width in [3, 8, 24, 29] {
+            let bias: std::vec::Vec<f32> = (0..width).map(|i| 0.25 * i as f32 - 1.0).collect();
+            let start: std::vec::Vec<f32> = (0..3 * width).map(|i| 0.5 - 0.01 * i as f32).collect();
+            let mut sum = start.clone();
+            add_bias(&mut sum, &bias);
+            let mut relu = start.clone();
+            add_bias_relu(&mut relu, &bias);
+            for (i, v) in start.iter().enumerate() {
+                let expected = v + bias[i % width];
+                assert_eq!(sum[i].to_bits(), expected.to_bits(), "width {width} i {i}");
+                assert_eq!(
+                    relu[i].to_bits(),
+                    expected.max(0.0).to_bits(),
+                    "width {width} i {i}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn walked_bias_indices_match_the_portable_loop() {

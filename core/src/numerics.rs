@@ -91,6 +91,14 @@ pub trait Numerics: 'static {
             *d = Self::load(*a, scale);
         }
     }
+    /// `out[i] = load(acts[i], scale) + (out[i] + bias[i])` (as far as all
+    /// three go): the residual update of one row of a layer's output.
+    #[inline(always)]
+    fn residual_row(acts: &[Self::Act], scale: f32, bias: &[f32], out: &mut [f32]) {
+        for ((o, a), b) in out.iter_mut().zip(acts).zip(bias) {
+            *o = Self::load(*a, scale) + (*o + b);
+        }
+    }
     /// The value a kernel input stands for.
     fn from_kernel(k: Self::KernelIn, scale: f32) -> f32;
     /// A stored activation as kernel input at the same scale.
@@ -406,6 +414,215 @@ pub fn dequantize_row(src: &[i8], scale: f32, dst: &mut [f32]) {
     }
 }
 
+/// `out[i] = f32::from(acts[i]) * scale + (out[i] + bias[i])` (as far as
+/// all three go): the int8 [`Numerics::residual_row`]. On an Arm FPU eight
+/// elements an iteration run as assembly (per 4: one word load, `SXTB`/`ASR`
+/// for the 4 bytes, 2-register `VMOV`s, 4 `VCVT.F32.S32`, which is exact for
+/// an i8, and 4 `VMUL`, as [`dequantize_row`]; per 8 one `VLDM` each of the
+/// outputs and the bias, 8 `VADD` of the bias, 8 of the dequantised
+/// residual, one `VSTM`); the rest of the row as the portable loop. Not
+/// inlined (flash).
+#[inline(never)]
+pub fn residual_row(acts: &[i8], scale: f32, bias: &[f32], out: &mut [f32]) {
+    let len = acts.len().min(bias.len()).min(out.len());
+    let full = if cfg!(tfgrasp_arm_fpu) { len & !7 } else { 0 };
+    #[cfg(tfgrasp_arm_fpu)]
+    if full > 0 {
+        // The 4 bytes of word `w` dequantised into FPU registers $f0..$f3.
+        macro_rules! word {
+            ($f0:literal, $f1:literal, $f2:literal, $f3:literal) => {
+                concat!(
+                    "ldr {w}, [{a}], #4\n",
+                    "sxtb {a0}, {w}\n",
+                    "sxtb {a1}, {w}, ror #8\n",
+                    "sxtb {a2}, {w}, ror #16\n",
+                    "asr {a3}, {w}, #24\n",
+                    "vmov ",
+                    $f0,
+                    ", ",
+                    $f1,
+                    ", {a0}, {a1}\n",
+                    "vmov ",
+                    $f2,
+                    ", ",
+                    $f3,
+                    ", {a2}, {a3}\n",
+                    "vcvt.f32.s32 ",
+                    $f0,
+                    ", ",
+                    $f0,
+                    "\n",
+                    "vcvt.f32.s32 ",
+                    $f1,
+                    ", ",
+                    $f1,
+                    "\n",
+                    "vcvt.f32.s32 ",
+                    $f2,
+                    ", ",
+                    $f2,
+                    "\n",
+                    "vcvt.f32.s32 ",
+                    $f3,
+                    ", ",
+                    $f3,
+                    "\n",
+                    "vmul.f32 ",
+                    $f0,
+                    ", ",
+                    $f0,
+                    ", s31\n",
+                    "vmul.f32 ",
+                    $f1,
+                    ", ",
+                    $f1,
+                    ", s31\n",
+                    "vmul.f32 ",
+                    $f2,
+                    ", ",
+                    $f2,
+                    ", s31\n",
+                    "vmul.f32 ",
+                    $f3,
+                    ", ",
+                    $f3,
+                    ", s31\n",
+                )
+            };
+        }
+        // SAFETY: `full / 8 >= 1` iterations read 8 bytes from `acts` (any
+        // alignment: the Cortex-M7 allows unaligned word loads) and 8 floats
+        // from `bias`, and read and write 8 floats of `out`, within the first
+        // `len` elements of each. FPU registers s0-s23 and s31 are declared
+        // clobbered (d0-d11, d15); no stack use.
+        unsafe {
+            core::arch::asm!(
+                "vmov s31, {scale}",
+                "2:",
+                "vldm {o}, {{s8-s15}}",
+                "vldmia {b}!, {{s16-s23}}",
+                "vadd.f32 s8, s8, s16",
+                "vadd.f32 s9, s9, s17",
+                "vadd.f32 s10, s10, s18",
+                "vadd.f32 s11, s11, s19",
+                "vadd.f32 s12, s12, s20",
+                "vadd.f32 s13, s13, s21",
+                "vadd.f32 s14, s14, s22",
+                "vadd.f32 s15, s15, s23",
+                word!("s0", "s1", "s2", "s3"),
+                word!("s4", "s5", "s6", "s7"),
+                "vadd.f32 s0, s0, s8",
+                "vadd.f32 s1, s1, s9",
+                "vadd.f32 s2, s2, s10",
+                "vadd.f32 s3, s3, s11",
+                "vadd.f32 s4, s4, s12",
+                "vadd.f32 s5, s5, s13",
+                "vadd.f32 s6, s6, s14",
+                "vadd.f32 s7, s7, s15",
+                "vstmia {o}!, {{s0-s7}}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                scale = in(reg) scale.to_bits(),
+                a = inout(reg) acts.as_ptr() => _,
+                b = inout(reg) bias.as_ptr() => _,
+                o = inout(reg) out.as_mut_ptr() => _,
+                n = inout(reg) full / 8 => _,
+                w = out(reg) _,
+                a0 = out(reg) _,
+                a1 = out(reg) _,
+                a2 = out(reg) _,
+                a3 = out(reg) _,
+                out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                out("d8") _, out("d9") _, out("d10") _, out("d11") _,
+                out("d15") _,
+                options(nostack),
+            );
+        }
+    }
+    for ((o, a), b) in out[full..len]
+        .iter_mut()
+        .zip(&acts[full..len])
+        .zip(&bias[full..len])
+    {
+        *o = f32::from(*a) * scale + (*o + b);
+    }
+}
+
+/// The eight running maxima of [`Int8::row_scale`] over the whole 8-element
+/// chunks of `row`: `lane j = max(lane j, |row[8 c + j]|)` from 0.
+#[cfg(not(tfgrasp_arm_fpv5))]
+#[inline(always)]
+fn abs_max_lanes_portable(row: &[f32]) -> [f32; 8] {
+    let mut lanes = [0.0f32; 8];
+    for chunk in row.chunks_exact(8) {
+        for (m, v) in lanes.iter_mut().zip(chunk) {
+            // A plain comparison (a single max instruction): the lanes
+            // start at 0 and `abs` is never -0, so this is `f32::max`.
+            let a = v.abs();
+            // On an Arm FPU `f32::max` is one `VMAXNM`, where the
+            // comparison takes three (`VCMP`, `VMRS`, `VSEL`).
+            *m = if cfg!(tfgrasp_arm_fpu) {
+                m.max(a)
+            } else if a > *m {
+                a
+            } else {
+                *m
+            };
+        }
+    }
+    lanes
+}
+
+/// The eight running maxima of [`Int8::row_scale`] over the whole 8-element
+/// chunks of `row` (`lane j = max(lane j, |row[8 c + j]|)` from 0, `f32::max`
+/// being one `VMAXNM` on FPv5) as assembly: per chunk one `VLDM`, 8 `VABS`
+/// and 8 `VMAXNM`. Not inlined (flash).
+#[cfg(tfgrasp_arm_fpv5)]
+#[inline(never)]
+fn abs_max_lanes(row: &[f32]) -> [f32; 8] {
+    let mut lanes = [0.0f32; 8];
+    let chunks = row.len() / 8;
+    if chunks > 0 {
+        // SAFETY: `chunks >= 1` iterations read 8 floats of `row` each,
+        // within its length; `lanes` (8 floats) is read and written. FPU
+        // registers s0-s15 are declared clobbered (d0-d7); no stack use.
+        unsafe {
+            core::arch::asm!(
+                "vldm {l}, {{s8-s15}}",
+                "2:",
+                "vldmia {x}!, {{s0-s7}}",
+                "vabs.f32 s0, s0",
+                "vabs.f32 s1, s1",
+                "vabs.f32 s2, s2",
+                "vabs.f32 s3, s3",
+                "vabs.f32 s4, s4",
+                "vabs.f32 s5, s5",
+                "vabs.f32 s6, s6",
+                "vabs.f32 s7, s7",
+                "vmaxnm.f32 s8, s8, s0",
+                "vmaxnm.f32 s9, s9, s1",
+                "vmaxnm.f32 s10, s10, s2",
+                "vmaxnm.f32 s11, s11, s3",
+                "vmaxnm.f32 s12, s12, s4",
+                "vmaxnm.f32 s13, s13, s5",
+                "vmaxnm.f32 s14, s14, s6",
+                "vmaxnm.f32 s15, s15, s7",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                "vstm {l}, {{s8-s15}}",
+                l = in(reg) lanes.as_mut_ptr(),
+                x = inout(reg) row.as_ptr() => _,
+                n = inout(reg) chunks => _,
+                out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                options(nostack),
+            );
+        }
+    }
+    lanes
+}
+
 impl Numerics for Int8 {
     const PRECISION: Precision = Precision::Int8;
     type Weight = i8;
@@ -446,6 +663,16 @@ impl Numerics for Int8 {
         }
     }
     #[inline(always)]
+    fn residual_row(acts: &[i8], scale: f32, bias: &[f32], out: &mut [f32]) {
+        if cfg!(tfgrasp_arm_fpu) {
+            residual_row(acts, scale, bias, out)
+        } else {
+            for ((o, a), b) in out.iter_mut().zip(acts).zip(bias) {
+                *o = Self::load(*a, scale) + (*o + b);
+            }
+        }
+    }
+    #[inline(always)]
     fn from_kernel(k: i8, scale: f32) -> f32 {
         f32::from(k) * scale
     }
@@ -455,26 +682,13 @@ impl Numerics for Int8 {
     }
     #[inline(always)]
     fn row_scale(row: &[f32]) -> f32 {
-        // Eight running maxima, so that the loop vectorises.
-        let mut lanes = [0.0f32; 8];
-        let mut chunks = row.chunks_exact(8);
-        for chunk in &mut chunks {
-            for (m, v) in lanes.iter_mut().zip(chunk) {
-                // A plain comparison (a single max instruction): the lanes
-                // start at 0 and `abs` is never -0, so this is `f32::max`.
-                let a = v.abs();
-                // On an Arm FPU `f32::max` is one `VMAXNM`, where the
-                // comparison takes three (`VCMP`, `VMRS`, `VSEL`).
-                *m = if cfg!(tfgrasp_arm_fpu) {
-                    m.max(a)
-                } else if a > *m {
-                    a
-                } else {
-                    *m
-                };
-            }
-        }
-        let tail = chunks
+        // Eight running maxima (so that the loop vectorises), then the rest.
+        #[cfg(tfgrasp_arm_fpv5)]
+        let lanes = abs_max_lanes(row);
+        #[cfg(not(tfgrasp_arm_fpv5))]
+        let lanes = abs_max_lanes_portable(row);
+        let tail = row
+            .chunks_exact(8)
             .remainder()
             .iter()
             .fold(0.0f32, |m, v| m.max(v.abs()));
@@ -627,6 +841,56 @@ mod tests {
                     check(src, inv, len, off, "row");
                     check(src, inv, len.saturating_sub(off % 3), off, "short dst");
                 }
+            }
+        }
+    }
+
+    /// The running maxima of [`Int8::row_scale`] as the host computes them
+    /// (a comparison) equal `f32::max` of the magnitudes per lane (what the
+    /// FPv5 assembly's `VABS` and `VMAXNM` compute), NaN, -0 and infinities
+    /// included.
+    #[test]
+    fn row_scale_lanes_are_f32_max_of_magnitudes() {
+        let specials = [
+            f32::NAN,
+            -0.0,
+            0.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            -3.5,
+            2.25,
+        ];
+        let row: std::vec::Vec<f32> = (0..43)
+            .map(|i| specials[i % specials.len()] * if i % 5 == 0 { 1.0 } else { 0.5 })
+            .collect();
+        let lanes = abs_max_lanes_portable(&row);
+        for (j, lane) in lanes.iter().enumerate() {
+            let expected = row
+                .chunks_exact(8)
+                .fold(0.0f32, |m, chunk| m.max(chunk[j].abs()));
+            assert_eq!(lane.to_bits(), expected.to_bits(), "lane {j}");
+        }
+    }
+
+    /// [`residual_row`] (whose Arm assembly runs, per element, the
+    /// dequantising `VCVT`/`VMUL`, then `out + bias`, then their sum) is the
+    /// trait's residual update `load + (out + bias)` for every row length
+    /// (the 8-element iterations and the rest) and extreme activations.
+    #[test]
+    fn residual_row_is_the_residual_update() {
+        for len in 0..=27 {
+            let acts: std::vec::Vec<i8> = (0..len)
+                .map(|i| [-128, 127, -1, 0, 5, -77][i % 6])
+                .collect();
+            let bias: std::vec::Vec<f32> = (0..len).map(|i| 0.37 * i as f32 - 2.0).collect();
+            let start: std::vec::Vec<f32> =
+                (0..len).map(|i| 1.0e-3 * (i * i) as f32 - 0.1).collect();
+            let scale = 0.013;
+            let mut out = start.clone();
+            residual_row(&acts, scale, &bias, &mut out);
+            for i in 0..len {
+                let expected = f32::from(acts[i]) * scale + (start[i] + bias[i]);
+                assert_eq!(out[i].to_bits(), expected.to_bits(), "len {len} i {i}");
             }
         }
     }

@@ -365,3 +365,159 @@ pub(super) fn bias_mask_max_row(
         )
     }
 }
+
+/// `x + b` for each element `x` of the `bias.len()`-wide rows of `rows` and
+/// `b` of `bias` (a product's bias; with `$relu`, then `f32::max` with 0 as
+/// one `VMAXNM`, the MLP's hidden layer). Where the width is a multiple of 8,
+/// all rows run as assembly: per 8 elements one `VLDM` each of the row and
+/// the bias, 8 `VADD` (8 `VMAXNM`) and one `VSTM`, the bias pointer reset
+/// per row; otherwise the portable loop. The compiled loops (inlined into
+/// the forward pass) took 20.4 M instructions a frame more (embed 24 int8).
+macro_rules! bias_rows {
+    ($rows:expr, $bias:expr, $portable:expr $(, $relu:literal)?) => {{
+        let (rows, bias): (&mut [f32], &[f32]) = ($rows, $bias);
+        let width = bias.len();
+        let count = rows.len().checked_div(width).unwrap_or(0);
+        if width.is_multiple_of(8) && count > 0 {
+            // SAFETY: `count >= 1` rows of `width / 8 >= 1` iterations read
+            // and write 8 floats of `rows` each (`count * width <=
+            // rows.len()` elements from its start) and read 8 of `bias`
+            // (its `width` elements from the start, per row). FPU registers
+            // s0-s16 are declared clobbered (d0-d8); no stack use.
+            unsafe {
+                core::arch::asm!(
+                    "vmov s16, {zero}",
+                    "1:",
+                    "mov {b}, {b0}",
+                    "mov {n}, {q}",
+                    "2:",
+                    "vldm {x}, {{s0-s7}}",
+                    "vldmia {b}!, {{s8-s15}}",
+                    "vadd.f32 s0, s0, s8",
+                    "vadd.f32 s1, s1, s9",
+                    "vadd.f32 s2, s2, s10",
+                    "vadd.f32 s3, s3, s11",
+                    "vadd.f32 s4, s4, s12",
+                    "vadd.f32 s5, s5, s13",
+                    "vadd.f32 s6, s6, s14",
+                    "vadd.f32 s7, s7, s15",
+                    $($relu,)?
+                    "vstmia {x}!, {{s0-s7}}",
+                    "subs {n}, {n}, #1",
+                    "bne 2b",
+                    "subs {r}, {r}, #1",
+                    "bne 1b",
+                    zero = in(reg) 0u32,
+                    b0 = in(reg) bias.as_ptr(),
+                    q = in(reg) width / 8,
+                    x = inout(reg) rows.as_mut_ptr() => _,
+                    r = inout(reg) count => _,
+                    b = out(reg) _,
+                    n = out(reg) _,
+                    out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                    out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                    out("d8") _,
+                    options(nostack),
+                );
+            }
+        } else {
+            $portable(rows, bias);
+        }
+    }};
+}
+
+/// `rows[i] += bias[i % width]` row by row, as [`bias_rows`] describes. Not
+/// inlined (flash).
+#[inline(never)]
+pub(super) fn add_bias(rows: &mut [f32], bias: &[f32]) {
+    bias_rows!(rows, bias, super::add_bias_portable)
+}
+
+/// `rows[i] = (rows[i] + bias[i % width]).max(0.0)` row by row, as
+/// [`bias_rows`] describes. Not inlined (flash).
+#[cfg(tfgrasp_arm_fpv5)]
+#[inline(never)]
+pub(super) fn add_bias_relu(rows: &mut [f32], bias: &[f32]) {
+    bias_rows!(
+        rows,
+        bias,
+        super::add_bias_relu_portable,
+        "vmaxnm.f32 s0, s0, s16\nvmaxnm.f32 s1, s1, s16\nvmaxnm.f32 s2, s2, s16\nvmaxnm.f32 s3, s3, s16\nvmaxnm.f32 s4, s4, s16\nvmaxnm.f32 s5, s5, s16\nvmaxnm.f32 s6, s6, s16\nvmaxnm.f32 s7, s7, s16"
+    )
+}
+
+/// `out[t2 * 49 + r] = p[r][t2] * inv_sum[r]` for the 3 rows `r` of a
+/// softmax block and the 49 keys `t2`: P written transposed (a column of 3
+/// consecutive floats per key), at most 49 * 48 + 3 elements of `out` from
+/// its start. Per 7 keys one 7-float `VLDM` of each row, then per key 3
+/// `VMUL` into consecutive registers, one 3-float `VSTM` and the step to the
+/// next column (the compiled loops took 5.9 M instructions a frame more,
+/// embed 24 int8).
+/// Returns false (and writes nothing) where `out` is shorter. Not inlined
+/// (flash).
+#[inline(never)]
+pub(super) fn write_p3(
+    p: &[[f32; super::WINDOW_TOKENS]; 3],
+    inv_sum: &[f32; 3],
+    out: &mut [f32],
+) -> bool {
+    const N: usize = super::WINDOW_TOKENS;
+    const _: () = assert!(N == 7 * super::WINDOW && N * 4 == 196);
+    if out.len() < (N - 1) * N + 3 {
+        return false;
+    }
+    // Key j (0..7) of a group of 7: rows 0, 1, 2 in s$j, s(7 + j),
+    // s(14 + j), their products into s21..s23, stored at the column.
+    macro_rules! key {
+        ($a:literal, $b:literal, $c:literal) => {
+            concat!(
+                "vmul.f32 s21, ",
+                $a,
+                ", s28\n",
+                "vmul.f32 s22, ",
+                $b,
+                ", s29\n",
+                "vmul.f32 s23, ",
+                $c,
+                ", s30\n",
+                "vstm {o}, {{s21-s23}}\n",
+                "add {o}, {o}, #196\n",
+            )
+        };
+    }
+    // SAFETY: 7 iterations read 7 floats of each row of `p` (49 each) and
+    // write 3 floats at 7 columns 49 floats apart, the last at 48 * 49,
+    // within `out` (checked above); `inv_sum` is 3 floats. FPU registers
+    // s0-s23 and s28-s30 are declared clobbered (d0-d11, d14, d15); no
+    // stack use.
+    unsafe {
+        core::arch::asm!(
+            "vldm {inv}, {{s28-s30}}",
+            "2:",
+            "vldmia {a0}!, {{s0-s6}}",
+            "vldmia {a1}!, {{s7-s13}}",
+            "vldmia {a2}!, {{s14-s20}}",
+            key!("s0", "s7", "s14"),
+            key!("s1", "s8", "s15"),
+            key!("s2", "s9", "s16"),
+            key!("s3", "s10", "s17"),
+            key!("s4", "s11", "s18"),
+            key!("s5", "s12", "s19"),
+            key!("s6", "s13", "s20"),
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            inv = in(reg) inv_sum.as_ptr(),
+            a0 = inout(reg) p[0].as_ptr() => _,
+            a1 = inout(reg) p[1].as_ptr() => _,
+            a2 = inout(reg) p[2].as_ptr() => _,
+            o = inout(reg) out.as_mut_ptr() => _,
+            n = inout(reg) super::WINDOW => _,
+            out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+            out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+            out("d8") _, out("d9") _, out("d10") _, out("d11") _,
+            out("d14") _, out("d15") _,
+            options(nostack),
+        );
+    }
+    true
+}
