@@ -72,6 +72,12 @@ RECIPES = {
     "c24s-rot-mix": ["--embed", "24", "--steps", "3000", "--input-scale", "10", "--shuffle",
                      "--lr", "3e-4", "--warmup", "300", "--sim-scenes", "2000",
                      "--sim-fraction", "0.5"],
+    # c24s-quarter-mix with cos, sin and width scored against the best-matching rectangle
+    # (train.best_label_loss): at 3e-4 the map loss still left the angle constant at step 1000.
+    "c24s-quarter-mix-best": ["--embed", "24", "--steps", "3000", "--input-scale", "10",
+                              "--shuffle", "--quarter-turns", "--lr", "3e-4", "--warmup",
+                              "300", "--sim-scenes", "2000", "--sim-fraction", "0.5",
+                              "--grasp-loss", "best"],
     "c48-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
 }
