@@ -61,25 +61,29 @@ def make(a):
 def head_stats(net, samples, scale):
     import torch
 
-    views = [data.view(s, data.Augment.none(), None) for s in samples]
+    views = [data.view_rects(s, data.Augment.none(), None) for s in samples]
     with torch.no_grad():
         out = net.eval()(torch.from_numpy(np.stack([v[0] for v in views])) * scale)
     net.train()
-    t = np.stack([v[1] for v in views])
+    t = np.stack([data.targets(v[1]) for v in views])
     on = t[:, 0] > 0.5
     c, s = out[1][:, 0].float().numpy(), out[2][:, 0].float().numpy()
-    pred = np.arctan2(s[on], c[on]) / 2
-    tgt = np.arctan2(t[:, 2][on], t[:, 1][on]) / 2
-    err = np.abs((pred - tgt + np.pi / 2) % np.pi - np.pi / 2)
-    mean = np.angle(np.exp(2j * tgt).mean()) / 2
-    err0 = np.abs((mean - tgt + np.pi / 2) % np.pi - np.pi / 2)
     q = out[0][:, 0].float().numpy()
-    return {"corr_cos": round(float(np.corrcoef(c[on], t[:, 1][on])[0, 1]), 3),
-            "corr_sin": round(float(np.corrcoef(s[on], t[:, 2][on])[0, 1]), 3),
-            "corr_quality": round(float(np.corrcoef(q.ravel(), t[:, 0].ravel())[0, 1]), 3),
-            "angle_err_median_deg": round(float(np.degrees(np.median(err))), 1),
-            "constant_err_median_deg": round(float(np.degrees(np.median(err0))), 1),
-            "std_cos_pred": round(float(c[on].std()), 3)}
+    stats = {"corr_quality": round(float(np.corrcoef(q.ravel(), t[:, 0].ravel())[0, 1]), 3)}
+    # Every grasp pixel, and those whose rectangles agree on the angle (data.angle_ambiguous).
+    clear = on & ~np.stack([data.angle_ambiguous(v[1]) for v in views])
+    for suffix, sel in (("", on), ("_unambiguous", clear)):
+        pred = np.arctan2(s[sel], c[sel]) / 2
+        tgt = np.arctan2(t[:, 2][sel], t[:, 1][sel]) / 2
+        err = np.abs((pred - tgt + np.pi / 2) % np.pi - np.pi / 2)
+        mean = np.angle(np.exp(2j * tgt).mean()) / 2
+        err0 = np.abs((mean - tgt + np.pi / 2) % np.pi - np.pi / 2)
+        stats |= {"corr_cos" + suffix: round(float(np.corrcoef(c[sel], t[:, 1][sel])[0, 1]), 3),
+                  "corr_sin" + suffix: round(float(np.corrcoef(s[sel], t[:, 2][sel])[0, 1]), 3),
+                  "angle_err_median_deg" + suffix: round(float(np.degrees(np.median(err))), 1),
+                  "constant_err_median_deg" + suffix: round(float(np.degrees(np.median(err0))), 1),
+                  "std_cos_pred" + suffix: round(float(c[sel].std()), 3)}
+    return stats
 
 
 def train(a):
@@ -104,12 +108,16 @@ def train(a):
     for step in range(1, a.steps + 1):
         for g in opt.param_groups:
             g["lr"] = a.lr * min(1.0, step / a.warmup)
-        views = [data.view(tr[i], aug, rng) for i in rng.integers(0, len(tr), a.batch)]
+        views = [data.view_rects(tr[i], aug, rng) for i in rng.integers(0, len(tr), a.batch)]
         x = torch.from_numpy(np.stack([v[0] for v in views])) * a.input_scale
-        y = torch.from_numpy(np.stack([v[1] for v in views]))
+        y = torch.from_numpy(np.stack([data.targets(v[1]) for v in views]))
+        ambiguous = None
+        if a.skip_ambiguous:
+            ambiguous = torch.from_numpy(np.stack([data.angle_ambiguous(v[1]) for v in views]))
+            ambiguous = ambiguous[:, None]
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=a.bf16):
             pred = net(x)
-        loss = trainer.loss_fn([p.float() for p in pred], y)
+        loss = trainer.loss_fn([p.float() for p in pred], y, ambiguous=ambiguous)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -148,6 +156,8 @@ def main():
     t.add_argument("--aug", choices=("none", "norot", "quarter", "full"), default="none",
                    help="quarter: the full augmentation with rotations by multiples of 90 degrees")
     t.add_argument("--bf16", action="store_true")
+    t.add_argument("--skip-ambiguous", action="store_true",
+                   help="no cos/sin loss where rectangles disagree on the angle (data.angle_ambiguous)")
     t.add_argument("--seed", type=int, default=0)
     a = p.parse_args()
     make(a) if a.cmd == "make" else train(a)

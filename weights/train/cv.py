@@ -78,6 +78,10 @@ RECIPES = {
                               "--shuffle", "--quarter-turns", "--lr", "3e-4", "--warmup",
                               "300", "--sim-scenes", "2000", "--sim-fraction", "0.5",
                               "--grasp-loss", "best"],
+    # Cornell alone (no simulated scenes, in which few objects show an axis), rotations by any
+    # angle, lr 3e-4: does the angle follow real objects under rotations at this rate?
+    "c24s-rot-cornell": ["--embed", "24", "--steps", "3000", "--input-scale", "10",
+                         "--shuffle", "--lr", "3e-4", "--warmup", "300"],
     "c48-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
 }

@@ -133,6 +133,20 @@ def targets(rects: np.ndarray) -> np.ndarray:
     return maps
 
 
+def angle_ambiguous(rects: np.ndarray, agreement: float = 0.9) -> np.ndarray:
+    """(224, 224) bool: grasp pixels whose covering rectangles disagree on the angle (the
+    resultant length of their (cos 2a, sin 2a) is below `agreement`): a round object's fan
+    of diameters, a box graspable across either side. The image does not tell which of
+    those angles the map target took."""
+    masks, values = label_layers(rects)
+    if len(masks) == 0:
+        return np.zeros((OUT, OUT), bool)
+    count = masks.sum(0)
+    c = np.tensordot(values[:, 0], masks, 1)
+    s = np.tensordot(values[:, 1], masks, 1)
+    return (count > 0) & (np.hypot(c, s) < agreement * count)
+
+
 @dataclasses.dataclass
 class Augment:
     """Random view parameters; `none()` gives the reference's evaluation crop."""

@@ -257,3 +257,26 @@ def test_quarter_turns_rotate_by_multiples_of_90_degrees(samples):
         assert min(turn % 90, 90 - turn % 90) < 0.5, f"turned by {turn:.1f} degrees"
         turns.add(int(round(turn / 90)) % 4)
     assert turns == {0, 1, 2, 3}
+
+
+def test_angle_ambiguous_marks_disagreeing_overlaps_only():
+    across = np.stack([_rect((112, 112), 0.0), _rect((112, 112), np.pi / 2)])
+    masks, _ = data.label_layers(across)
+    amb = data.angle_ambiguous(across)
+    assert (amb == masks.all(0)).all() and amb.sum() > 100
+    parallel = np.stack([_rect((112, 112), 0.3), _rect((112, 118), 0.3 + np.radians(5))])
+    assert data.angle_ambiguous(parallel).sum() == 0
+    assert data.angle_ambiguous(np.zeros((0, 4, 2), np.float32)).sum() == 0
+
+
+def test_loss_skips_cos_and_sin_on_ambiguous_pixels_only():
+    rects = np.stack([_rect((112, 112), 0.0), _rect((112, 112), np.pi / 2)])
+    tgt = torch.from_numpy(data.targets(rects))[None]
+    amb = torch.from_numpy(data.angle_ambiguous(rects))[None, None]
+    base = _heads(1.0, 0.0, 0.3)
+    moved = [p.clone() for p in base]
+    moved[1][amb] = -5.0  # cos on the ambiguous pixels only
+    assert train.loss_fn(moved, tgt, ambiguous=amb) == train.loss_fn(base, tgt, ambiguous=amb)
+    assert train.loss_fn(moved, tgt) != train.loss_fn(base, tgt)
+    moved[1][0, 0, 10, 10] = -5.0  # and one background pixel, which is still scored
+    assert train.loss_fn(moved, tgt, ambiguous=amb) != train.loss_fn(base, tgt, ambiguous=amb)

@@ -100,11 +100,16 @@ def lr_at(step: int, args) -> float:
     return args.lr * (args.min_lr_ratio + (1 - args.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
 
 
-def loss_fn(pred, tgt, angle_weight: float = 1.0):
-    """Squared error per map weighted by 1 + 10 x quality; cos and sin x `angle_weight`."""
+def loss_fn(pred, tgt, angle_weight: float = 1.0, ambiguous=None):
+    """Squared error per map weighted by 1 + 10 x quality; cos and sin x `angle_weight`.
+
+    `ambiguous` (B, 1, H, W) bool (`data.angle_ambiguous`): pixels where cos and sin are
+    not scored at all."""
     w = 1 + 10 * tgt[:, 0:1]
+    w_angle = w if ambiguous is None else w * (~ambiguous)
     k = (1.0, angle_weight, angle_weight, 1.0)
-    return sum(k[i] * ((p - tgt[:, i : i + 1]) ** 2 * w).mean() for i, p in enumerate(pred))
+    return sum(k[i] * ((p - tgt[:, i : i + 1]) ** 2 * (w_angle if i in (1, 2) else w)).mean()
+               for i, p in enumerate(pred))
 
 
 def best_label_loss(pred, quality, masks, values, angle_weight: float = 1.0):
