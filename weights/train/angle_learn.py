@@ -102,6 +102,8 @@ def train(a):
         aug = data.Augment(rotate=a.aug != "norot", quarter_turns=a.aug == "quarter",
                            noise=0.002)
     net = model.TFGrasp(1, a.embed, shuffle=True)
+    if a.init:
+        net.load_state_dict(torch.load(a.init, map_location="cpu", weights_only=True))
     opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=0.01)
     rng = np.random.default_rng(a.seed)
     t0, acc, n = time.time(), 0.0, 0
@@ -130,6 +132,8 @@ def train(a):
         if step % a.eval_every == 0:
             print(json.dumps({"step": step, "test": head_stats(net, te, a.input_scale),
                               "train": head_stats(net, tr[:32], a.input_scale)}), flush=True)
+    if a.save:
+        torch.save(net.state_dict(), a.save)  # trained on input x --input-scale, not folded
 
 
 def main():
@@ -156,6 +160,8 @@ def main():
     t.add_argument("--aug", choices=("none", "norot", "quarter", "full"), default="none",
                    help="quarter: the full augmentation with rotations by multiples of 90 degrees")
     t.add_argument("--bf16", action="store_true")
+    t.add_argument("--init", type=pathlib.Path, help="start from this run's --save")
+    t.add_argument("--save", type=pathlib.Path, help="write the final state_dict here")
     t.add_argument("--skip-ambiguous", action="store_true",
                    help="no cos/sin loss where rectangles disagree on the angle (data.angle_ambiguous)")
     t.add_argument("--seed", type=int, default=0)

@@ -82,6 +82,12 @@ RECIPES = {
     # angle, lr 3e-4: does the angle follow real objects under rotations at this rate?
     "c24s-rot-cornell": ["--embed", "24", "--steps", "3000", "--input-scale", "10",
                          "--shuffle", "--lr", "3e-4", "--warmup", "300"],
+    # c24s-rot-mix started from a network that has learnt single boxes (300 steps of
+    # angle_learn.py, runs/boxes300.pt): from it the random scenes' angle is learnt.
+    "c24s-rot-mix-boxinit": ["--embed", "24", "--steps", "3000", "--input-scale", "10",
+                             "--shuffle", "--lr", "3e-4", "--warmup", "300", "--sim-scenes",
+                             "2000", "--sim-fraction", "0.5",
+                             "--init", str(HERE / "runs" / "boxes300.pt")],
     "c48-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
 }

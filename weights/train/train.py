@@ -168,6 +168,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--shift", type=float, default=40.0)
     p.add_argument("--noise", type=float, default=0.002)
     p.add_argument("--no-rotate", action="store_true", help="no rotation augmentation")
+    p.add_argument("--init", help="start from this state_dict (trained on the same input "
+                   "scale, e.g. `angle_learn.py --save`) instead of random weights")
     p.add_argument("--quarter-turns", action="store_true",
                    help="rotations by multiples of 90 degrees only (the authors' loader)")
     p.add_argument("--seed", type=int, default=0)
@@ -195,7 +197,7 @@ def parser() -> argparse.ArgumentParser:
 RESUME_KEYS = ("embed", "fold", "sim_scenes", "sim_seed", "sim_fraction", "steps", "batch",
                "lr", "min_lr_ratio", "warmup", "weight_decay", "zoom", "shift", "noise", "seed",
                "bf16", "input_scale", "shuffle", "angle_weight", "no_rotate", "grasp_loss",
-               "quarter_turns")
+               "quarter_turns", "init")
 
 
 def run(args) -> dict:
@@ -224,7 +226,7 @@ def run(args) -> dict:
         ck = torch.load(last, map_location="cpu", weights_only=False)
         for k, default in (("input_scale", 1.0), ("shuffle", False), ("angle_weight", 1.0),
                            ("no_rotate", False), ("grasp_loss", "map"),
-                           ("quarter_turns", False)):
+                           ("quarter_turns", False), ("init", None)):
             ck["config"].setdefault(k, default)  # written before these options existed
         if ck["config"] != config:
             diff = {k: (ck["config"].get(k), v) for k, v in config.items() if ck["config"].get(k) != v}
@@ -234,6 +236,8 @@ def run(args) -> dict:
         step = ck["step"]
         rng.bit_generator.state = ck["numpy_rng"]
         torch.set_rng_state(ck["torch_rng"])
+    elif args.init:
+        net.load_state_dict(torch.load(args.init, map_location="cpu", weights_only=True))
     def emit(rec):
         # Opened per line, so a checkout that replaces the file (the logs are committed)
         # never leaves the run writing into an unlinked one.
