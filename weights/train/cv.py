@@ -88,6 +88,11 @@ RECIPES = {
                              "--shuffle", "--lr", "3e-4", "--warmup", "300", "--sim-scenes",
                              "2000", "--sim-fraction", "0.5",
                              "--init", str(HERE / "runs" / "boxes300.pt")],
+    # c24s-rot-mix-boxinit at embed 48, from its own 300-step box network.
+    "c48s-rot-mix-boxinit": ["--embed", "48", "--steps", "3000", "--input-scale", "10",
+                             "--shuffle", "--lr", "3e-4", "--warmup", "300", "--sim-scenes",
+                             "2000", "--sim-fraction", "0.5",
+                             "--init", str(HERE / "runs" / "boxes300_e48.pt")],
     "c48-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
 }
