@@ -106,10 +106,9 @@ def loss_fn(pred, tgt, angle_weight: float = 1.0, ambiguous=None):
     `ambiguous` (B, 1, H, W) bool (`data.angle_ambiguous`): pixels where cos and sin are
     not scored at all."""
     w = 1 + 10 * tgt[:, 0:1]
-    w_angle = w if ambiguous is None else w * (~ambiguous)
-    k = (1.0, angle_weight, angle_weight, 1.0)
-    return sum(k[i] * ((p - tgt[:, i : i + 1]) ** 2 * (w_angle if i in (1, 2) else w)).mean()
-               for i, p in enumerate(pred))
+    w_angle = angle_weight * (w if ambiguous is None else w * ~ambiguous)
+    weights = (w, w_angle, w_angle, w)
+    return sum(((p - tgt[:, i : i + 1]) ** 2 * weights[i]).mean() for i, p in enumerate(pred))
 
 
 def best_label_loss(pred, quality, masks, values, angle_weight: float = 1.0):
