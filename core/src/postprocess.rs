@@ -9,6 +9,13 @@
 //!    num_peaks=N)` (scikit-image >= 0.18 semantics), strongest first;
 //! 4. a grasp at pixel `p` has angle `angle[p]`, length `width[p]`, jaw size length / 2.
 //!
+//! One departure, on by default ([`AngleAverage::Axial`]): a grasp angle is a line's
+//! direction, so `+pi/2` and `-pi/2` are the same closing line, and the reference's blur
+//! of the angle values averages two neighbours on either side of that wrap to about 0,
+//! the perpendicular grasp. The default averages the doubled angles as unit vectors
+//! instead (the axial mean, same Gaussian weights); [`PostParams::REFERENCE`] keeps the
+//! reference's blur for parity with its per-image results.
+//!
 //! [`detect_grasps`] does all of it without a scratch plane: it blurs the quality plane
 //! in place with a line buffer on the stack, evaluates the blurred angle and width only
 //! at the detected centres, and finds the peaks with a few scans of the quality plane
@@ -24,7 +31,20 @@ const SIDE: usize = IMAGE_SIZE;
 /// Largest Gaussian radius (`int(truncate * sigma + 0.5)`) the fixed kernel holds.
 pub const MAX_RADIUS: usize = 32;
 
-/// Post-processing parameters; [`Default`] gives the reference's values.
+/// How the angle plane is averaged around a grasp centre.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum AngleAverage {
+    /// The reference: the Gaussian blur of the angle values (`+pi/2` and `-pi/2`
+    /// neighbours, the same line, average to 0).
+    Linear,
+    /// The axial mean: `atan2(sum w sin 2a, sum w cos 2a) / 2` with the blur's weights
+    /// (separable, the same order of axes), in `[-pi/2, pi/2]`.
+    Axial,
+}
+
+/// Post-processing parameters. [`Default`] gives the reference's values with the
+/// axial angle average; [`PostParams::REFERENCE`] is the reference exactly.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct PostParams {
@@ -43,18 +63,30 @@ pub struct PostParams {
     pub threshold: f32,
     /// Gripper opening in pixels per unit of the width head (reference: 150).
     pub width_scale: f32,
+    /// How the angle plane is averaged at a grasp centre (reference:
+    /// [`AngleAverage::Linear`]).
+    pub angle_average: AngleAverage,
+}
+
+impl PostParams {
+    /// The reference's post-processing, parameter for parameter.
+    pub const REFERENCE: Self = Self {
+        quality_sigma: 2.0,
+        angle_sigma: 2.0,
+        width_sigma: 1.0,
+        truncate: 4.0,
+        min_distance: 20,
+        threshold: 0.2,
+        width_scale: 150.0,
+        angle_average: AngleAverage::Linear,
+    };
 }
 
 impl Default for PostParams {
     fn default() -> Self {
         Self {
-            quality_sigma: 2.0,
-            angle_sigma: 2.0,
-            width_sigma: 1.0,
-            truncate: 4.0,
-            min_distance: 20,
-            threshold: 0.2,
-            width_scale: 150.0,
+            angle_average: AngleAverage::Axial,
+            ..Self::REFERENCE
         }
     }
 }
@@ -302,9 +334,34 @@ fn blur_in_place<Q: MapElem, const L: usize>(p: &mut [Q; MAP_PIXELS], scale: f32
 /// The blurred value of a plane at one pixel (same order of axes as [`blur_in_place`],
 /// without storing the intermediate).
 fn blur_at<A: MapElem>(p: &[A; MAP_PIXELS], scale: f32, k: &Kernel, r: usize, c: usize) -> f32 {
-    let px = |rr: usize, cc: usize| p[rr * SIDE + cc].decode(scale);
+    blur_of(k, r, c, |rr, cc| p[rr * SIDE + cc].decode(scale))
+}
+
+/// The blur of the per-pixel values `px(row, col)` at one pixel.
+#[inline]
+fn blur_of(k: &Kernel, r: usize, c: usize, px: impl Fn(usize, usize) -> f32) -> f32 {
     let column = |cc: usize| k.apply(r, |rr| px(rr, cc));
     k.apply(c, column)
+}
+
+/// The grasp angle at one pixel, averaged over the angle plane as `how` says.
+fn angle_at<A: MapElem>(
+    p: &[A; MAP_PIXELS],
+    scale: f32,
+    k: &Kernel,
+    r: usize,
+    c: usize,
+    how: AngleAverage,
+) -> f32 {
+    match how {
+        AngleAverage::Linear => blur_at(p, scale, k, r, c),
+        AngleAverage::Axial => {
+            let doubled = |rr: usize, cc: usize| 2.0 * p[rr * SIDE + cc].decode(scale);
+            let sin = blur_of(k, r, c, |rr, cc| libm::sinf(doubled(rr, cc)));
+            let cos = blur_of(k, r, c, |rr, cc| libm::cosf(doubled(rr, cc)));
+            libm::atan2f(sin, cos) / 2.0
+        }
+    }
 }
 
 /// Finds grasps in `maps` as the reference does, strongest first, into `out` (cleared
@@ -541,7 +598,7 @@ fn detect_body<Q: MapElem, A: MapElem, W: MapElem, const N: usize, const L: usiz
         let grasp = Grasp {
             row: r as f32,
             col: c as f32,
-            angle: blur_at(angle, scales.angle, &ka, r, c),
+            angle: angle_at(angle, scales.angle, &ka, r, c, params.angle_average),
             length,
             jaw: length / 2.0,
             quality: v,
@@ -868,6 +925,48 @@ mod tests {
             };
             check_against_reference(&q, &pp);
         }
+    }
+
+    /// One grasp at a quality bump at `(112, 112)` on the angle plane `a`.
+    fn angle_at_bump(a: &[f32], p: &PostParams) -> f32 {
+        let mut q = vec![0f32; MAP_PIXELS];
+        bump(&mut q, 112.0, 112.0, 1.0, 4.0);
+        let w = vec![0.2f32; MAP_PIXELS];
+        let g = run::<1>(&mut q, a, &w, p).unwrap();
+        assert_eq!((g[0].row, g[0].col), (112.0, 112.0));
+        g[0].angle
+    }
+
+    #[test]
+    fn axial_average_keeps_a_line_across_the_wrap() {
+        // Left of the centre column 1.5 rad, from it on -1.5 rad: all but the same
+        // near-vertical line (pi - 3 = 0.14 rad apart).
+        let a: Vec<f32> = (0..MAP_PIXELS)
+            .map(|i| if i % SIDE < 112 { 1.5 } else { -1.5 })
+            .collect();
+        let axial = angle_at_bump(&a, &PostParams::default());
+        assert!(axial.abs() > 1.5, "axial mean {axial}");
+        let linear = angle_at_bump(&a, &PostParams::REFERENCE);
+        assert!(linear.abs() < 0.5, "the reference's blur {linear}");
+    }
+
+    #[test]
+    fn axial_average_of_a_constant_plane_is_that_angle() {
+        for k in -7..=7 {
+            let want = k as f32 * 0.22;
+            let a = vec![want; MAP_PIXELS];
+            for p in [PostParams::default(), PostParams::REFERENCE] {
+                let got = angle_at_bump(&a, &p);
+                assert!((got - want).abs() < 1e-5, "{p:?}: {got} vs {want}");
+            }
+        }
+    }
+
+    #[test]
+    fn axial_average_of_a_nan_neighbour_is_nan() {
+        let mut a = vec![0.3f32; MAP_PIXELS];
+        a[110 * SIDE + 113] = f32::NAN;
+        assert!(angle_at_bump(&a, &PostParams::default()).is_nan());
     }
 
     #[test]

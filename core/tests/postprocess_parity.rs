@@ -61,7 +61,7 @@ fn detect<const N: usize>(dir: &Path, sample: &str) -> heapless::Vec<Grasp, N> {
         scales: MapScales::UNIT,
     };
     let mut out = heapless::Vec::new();
-    detect_grasps(&mut maps, &PostParams::default(), &mut out).expect("detect_grasps");
+    detect_grasps(&mut maps, &PostParams::REFERENCE, &mut out).expect("detect_grasps");
     out
 }
 

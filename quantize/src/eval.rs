@@ -107,7 +107,7 @@ pub struct EvalOptions {
     pub grasps: usize,
     /// How rectangles overlap is measured.
     pub iou: IouMethod,
-    /// Post-processing (the reference's by default).
+    /// Post-processing (`PostParams::default()`: the reference's, with the axial angle average).
     pub post: PostParams,
     /// Worker threads (at least 1).
     pub threads: usize,

@@ -14,6 +14,7 @@ use anyhow::{anyhow, bail, ensure, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
+use tfgrasp_core::postprocess::{AngleAverage, PostParams};
 use tfgrasp_core::{ExpandLayout, Grasp, Model, Precision};
 use tfgrasp_host::{cli, outln};
 use tfgrasp_quantize::calibrate::{Calibrator, Method};
@@ -87,6 +88,23 @@ enum IouArg {
     Exact,
 }
 
+#[derive(Clone, Copy, ValueEnum)]
+enum AngleArg {
+    /// The axial mean of the angle plane around the grasp (the engine's default).
+    Axial,
+    /// The reference's blur of the angle values (compare with published numbers).
+    Linear,
+}
+
+impl From<AngleArg> for AngleAverage {
+    fn from(m: AngleArg) -> Self {
+        match m {
+            AngleArg::Axial => AngleAverage::Axial,
+            AngleArg::Linear => AngleAverage::Linear,
+        }
+    }
+}
+
 impl From<IouArg> for IouMethod {
     fn from(m: IouArg) -> Self {
         match m {
@@ -129,6 +147,9 @@ struct ScoreArgs {
     /// Rectangle overlap measure.
     #[arg(long, value_enum, default_value = "rasterised")]
     iou: IouArg,
+    /// How the angle plane is averaged at a grasp centre.
+    #[arg(long, value_enum, default_value = "axial")]
+    angle_average: AngleArg,
     /// Worker threads (default: the machine's cores).
     #[arg(long, value_name = "N")]
     jobs: Option<usize>,
@@ -142,8 +163,18 @@ impl ScoreArgs {
         EvalOptions {
             grasps: usize::from(self.grasps),
             iou: self.iou.into(),
+            post: PostParams {
+                angle_average: self.angle_average.into(),
+                ..PostParams::default()
+            },
             threads: self.jobs.unwrap_or_else(eval::default_threads).max(1),
-            ..EvalOptions::default()
+        }
+    }
+
+    fn angle_name(&self) -> &'static str {
+        match self.angle_average {
+            AngleArg::Axial => "axial",
+            AngleArg::Linear => "linear",
         }
     }
 
@@ -448,6 +479,7 @@ struct JsonEval<'a> {
     precision: &'static str,
     dataset: String,
     iou_method: &'static str,
+    angle_average: &'static str,
     images: usize,
     correct: usize,
     accuracy: f64,
@@ -467,6 +499,7 @@ fn json_eval<'a>(
         precision: precision_name(m.precision),
         dataset: args.dataset.to_string(),
         iou_method: args.iou_name(),
+        angle_average: args.angle_name(),
         images: r.images(),
         correct: r.correct(),
         accuracy: r.accuracy(),

@@ -240,9 +240,12 @@ fn eval_json_agrees_with_the_reference() {
         "--dataset",
         &cornell(),
         "--json",
+        "--angle-average",
+        "linear",
     ]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let v = json_of(&out);
+    assert_eq!(v["angle_average"], "linear");
     for field in [
         "images",
         "correct",
@@ -327,7 +330,20 @@ fn eval_top2_of_a_blob_in_text_and_json() {
     let f16 = blob("f16");
     let f16 = f16.to_str().unwrap();
     let ds = small_cornell();
-    let out = run(&["eval", f16, "--dataset", &ds, "--grasps", "2", "--json"]);
+    let out = run(&["eval", f16, "--dataset", &ds, "--json"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert_eq!(json_of(&out)["angle_average"], "axial", "the default");
+    let out = run(&[
+        "eval",
+        f16,
+        "--dataset",
+        &ds,
+        "--grasps",
+        "2",
+        "--json",
+        "--angle-average",
+        "linear",
+    ]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let v = json_of(&out);
     assert_eq!(v["grasps_considered"], 2);

@@ -43,7 +43,7 @@ fn check_folder(folder: &str) {
         let mut engine = Engine::new(&model, &mut arena).unwrap();
         engine.set_input(&fixtures["input"].data).unwrap();
         engine.infer().unwrap();
-        let grasps = engine.detect::<5>(&PostParams::default()).unwrap();
+        let grasps = engine.detect::<5>(&PostParams::REFERENCE).unwrap();
         let expected = info["grasps_top5"].as_array().expect("grasps_top5");
         assert_eq!(
             grasps.len(),

@@ -37,7 +37,7 @@ fn top1(model: &Model<'_>, input: &[f32]) -> Option<Grasp> {
     engine.set_input(input).unwrap();
     engine.infer().unwrap();
     engine
-        .detect::<1>(&PostParams::default())
+        .detect::<1>(&PostParams::REFERENCE)
         .unwrap()
         .first()
         .copied()

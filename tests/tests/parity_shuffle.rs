@@ -94,7 +94,7 @@ fn run(model: &Model<'_>, k: Kernels, input: &[f32]) -> (HashMap<String, Vec<f32
     engine.set_kernels(k);
     engine.set_input_observed(input, &mut rec).unwrap();
     engine.infer_observed(&mut rec).unwrap();
-    let grasps = engine.detect::<5>(&PostParams::default()).unwrap().to_vec();
+    let grasps = engine.detect::<5>(&PostParams::REFERENCE).unwrap().to_vec();
     (rec.tensors, grasps)
 }
 

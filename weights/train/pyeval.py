@@ -5,8 +5,10 @@ training-set fit without a subprocess. The pipeline follows the reference, as th
 one does: the Cornell crop around the mean of the ground-truth corners
 (`data.view(..., Augment.none())`), `clip(d - mean, -1, 1)`, Gaussian blur sigma 2 of the
 quality map (edge-replicated, truncate 4), the strongest pixel above 0.2 outside a
-20-pixel border as the top-1 grasp, angle `atan2(sin, cos) / 2` and width `150 * width`
-blurred (sigma 2 / 1) at that pixel, jaw = length / 2; correct when the rectangle has IoU
+20-pixel border as the top-1 grasp, angle the axial mean of `atan2(sin, cos) / 2` (the
+engine's default `AngleAverage::Axial`: `atan2` of the blurred sine and cosine of the
+doubled angle, halved; `axial=False` blurs the angle itself, as the reference does) and
+width `150 * width` blurred (sigma 2 / 1) at that pixel, jaw = length / 2; correct when the rectangle has IoU
 > 0.25 with a ground-truth rectangle (coordinates rounded, as the reference loads them)
 whose angle is within 30 degrees. Differences from the Rust scorer: OpenCV inpainting of
 depth holes (over the full frame) instead of the crop-local fill, and a convex
@@ -34,7 +36,7 @@ def _blur(a: np.ndarray, sigma: float) -> np.ndarray:
     return cv2.GaussianBlur(a, (2 * r + 1, 2 * r + 1), sigma, borderType=cv2.BORDER_REPLICATE)
 
 
-def top_grasp(maps):
+def top_grasp(maps, axial: bool = True):
     """(row, col, angle, length, jaw) of the strongest grasp, or None."""
     q, c, s, w = (np.asarray(m, np.float32) for m in maps)
     qb = _blur(q, 2.0)
@@ -43,7 +45,11 @@ def top_grasp(maps):
     if inner[idx] <= THRESHOLD:
         return None
     r, col = idx[0] + BORDER, idx[1] + BORDER
-    ang = _blur(np.arctan2(s, c) / 2, 2.0)[r, col]
+    doubled = np.arctan2(s, c)
+    if axial:
+        ang = math.atan2(_blur(np.sin(doubled), 2.0)[r, col], _blur(np.cos(doubled), 2.0)[r, col]) / 2
+    else:
+        ang = _blur(doubled / 2, 2.0)[r, col]
     length = 150.0 * _blur(w, 1.0)[r, col]
     return r, col, float(ang), float(length), float(length) / 2
 
