@@ -7,8 +7,11 @@
 Proceeds fold by fold: a fold with `runs/RECIPE/foldK/result.json` is done; a fold with
 `last.pt` resumes where it stopped. Each fold trains on 64 images (plus the recipe's
 simulated scenes) and is scored on its 16 held-out images with `tfgrasp-quantize eval`
-(f32, top-1, rasterised IoU) on the last checkpoint, never a selected one.
-`runs/RECIPE/summary.json` holds per-fold results and mean / spread over finished folds.
+(f32, top-1, rasterised IoU, the engine's default post-processing) on the last checkpoint,
+never a selected one; `result.json` keeps the trainer's own (`pyeval.py`) score beside it.
+`--rescore` scores finished folds again with the current engine (after a change to the
+engine's post-processing). `runs/RECIPE/summary.json` holds per-fold results and mean /
+spread over finished folds.
 """
 
 from __future__ import annotations
@@ -121,14 +124,33 @@ def summary(recipe: str) -> dict:
     return out
 
 
+def write_result(out: pathlib.Path, fold: int, trainer: dict) -> None:
+    """`result.json` of a finished fold: `tfgrasp-quantize eval` of its `model.pt` on the
+    held-out images, with the trainer's own score (`trainer`) beside it."""
+    cornell = train.SHARED / "data" / "cornell"
+    ids = sorted(s.id for s in train.data.load_dir(cornell))
+    sd = train.torch.load(out / "model.pt", map_location="cpu", weights_only=True)
+    res = train.evaluate(sd, train.folds(ids, fold), cornell)
+    res["scorer"] = "tfgrasp-quantize eval"
+    res["trainer"] = trainer
+    (out / "result.json").write_text(json.dumps(res) + "\n")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--recipe", required=True, choices=sorted(RECIPES))
     p.add_argument("--folds", default="0,1,2,3,4")
     p.add_argument("--threads", default="1")
     p.add_argument("--summary", action="store_true")
+    p.add_argument("--rescore", action="store_true")
     a = p.parse_args()
-    if not a.summary:
+    if a.rescore:
+        for k in [int(f) for f in a.folds.split(",")]:
+            out = HERE / "runs" / a.recipe / f"fold{k}"
+            if (out / "result.json").exists():
+                prev = json.loads((out / "result.json").read_text())
+                write_result(out, k, prev.get("trainer", prev))
+    elif not a.summary:
         for k in [int(f) for f in a.folds.split(",")]:
             out = HERE / "runs" / a.recipe / f"fold{k}"
             if (out / "result.json").exists():
@@ -136,8 +158,7 @@ def main():
             args = train.parser().parse_args(
                 RECIPES[a.recipe] + ["--out", str(out), "--fold", str(k), "--threads", a.threads]
             )
-            res = train.run(args)
-            (out / "result.json").write_text(json.dumps(res) + "\n")
+            write_result(out, k, train.run(args))
             summary(a.recipe)
     s = summary(a.recipe)
     for k, r in s["per_fold"].items():
