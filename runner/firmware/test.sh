@@ -71,7 +71,7 @@ cases=(
   "$model|$cornell/pcd0150d.tiff|"
   "$model|$cornell/pcd0121d.tiff|250,300"
   "$tmp/random.tfg|$cornell/pcd0110d.tiff|"
-  "$repo/weights/tfgrasp_c24_d_simmix.int8.tfg|$cornell/pcd0137d.tiff|"
+  "$repo/weights/tfgrasp_c24_d_rotmix.int8.tfg|$cornell/pcd0137d.tiff|"
 )
 pids=()
 for i in "${!cases[@]}"; do
