@@ -108,8 +108,10 @@ def eval_crop(sample: data.Sample):
 
 
 @torch.no_grad()
-def accuracy(net: torch.nn.Module, samples: list[data.Sample], batch: int = 8):
-    """(correct, images, per-image list of bools) of top-1 on `samples`."""
+def accuracy(net: torch.nn.Module, samples: list[data.Sample], batch: int = 8,
+             axial: bool = True):
+    """(correct, images, per-image list of bools) of top-1 on `samples` (`axial`: see
+    `top_grasp`)."""
     was = net.training
     net.eval()
     ok = []
@@ -118,6 +120,6 @@ def accuracy(net: torch.nn.Module, samples: list[data.Sample], batch: int = 8):
         x = torch.from_numpy(np.stack([c[0] for c in crops]))
         out = [o[:, 0].float().numpy() for o in net(x)]
         for k, (_, rects) in enumerate(crops):
-            ok.append(correct(top_grasp([o[k] for o in out]), rects))
+            ok.append(correct(top_grasp([o[k] for o in out], axial), rects))
     net.train(was)
     return sum(ok), len(ok), ok

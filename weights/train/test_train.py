@@ -77,12 +77,15 @@ def test_augmented_targets_lie_on_objects(samples):
 
 @pytest.mark.skipif(not QUANTIZE.exists(), reason="needs target/release/tfgrasp-quantize")
 @pytest.mark.parametrize("folder", ["trained_c24_d_cornell01", "trained_c48_d_cornell01"])
-def test_pyeval_matches_rust_scorer(samples, folder):
+@pytest.mark.parametrize("angle_average", ["axial", "linear"])
+def test_pyeval_matches_rust_scorer(samples, folder, angle_average):
     ck = SHARED / "reference" / folder / "weights.pt"
     torch.set_num_threads(1)
-    correct, images, _ = pyeval.accuracy(model.load(str(ck)), samples)
+    correct, images, _ = pyeval.accuracy(model.load(str(ck)), samples,
+                                         axial=angle_average == "axial")
     rep = json.loads(subprocess.run(
-        [str(QUANTIZE), "eval", str(ck), "--dataset", f"cornell:{CORNELL}", "--json"],
+        [str(QUANTIZE), "eval", str(ck), "--dataset", f"cornell:{CORNELL}", "--json",
+         "--angle-average", angle_average],
         check=True, capture_output=True, text=True).stdout)
     assert images == rep["images"]
     assert abs(correct - rep["correct"]) <= 1, (correct, rep["correct"])
