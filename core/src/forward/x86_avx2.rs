@@ -27,6 +27,8 @@ const N: usize = WINDOW_TOKENS;
 const V: usize = N.div_ceil(8);
 /// Query rows per scores block (14 accumulators).
 const QK_ROWS: usize = 2;
+/// Score registers in the first pass of [`qk_keys`].
+const SPLIT: usize = 4;
 /// Rows per `P v` block.
 const PV_ROWS: usize = 7;
 const _: () = assert!(N.is_multiple_of(PV_ROWS) && V * 8 <= REL[0].len());
@@ -176,20 +178,12 @@ unsafe fn scores<const R: usize>(
         let last = lanes(N - 8 * (V - 1));
         let mut acc = [[_mm256_setzero_ps(); V]; R];
         let (qp, kp) = (q.as_ptr().add(t1 * hd), kt.as_ptr());
-        for d in 0..hd {
-            let kr = kp.add(d * N);
-            let qd: [__m256; R] = core::array::from_fn(|r| _mm256_set1_ps(*qp.add(r * hd + d)));
-            for j in 0..V {
-                let k = if j + 1 < V {
-                    _mm256_loadu_ps(kr.add(8 * j))
-                } else {
-                    _mm256_maskload_ps(kr.add(8 * j), last)
-                };
-                for r in 0..R {
-                    acc[r][j] = _mm256_add_ps(acc[r][j], _mm256_mul_ps(qd[r], k));
-                }
-            }
-        }
+        // Two passes over the head dimension, keys 0..32 then 32..49, so
+        // that a pass's accumulators, query broadcasts and key fit the 16
+        // registers (all seven registers of two rows would spill one
+        // accumulator per step, its chain through the stack).
+        qk_keys::<R, 0, SPLIT>(qp, kp, hd, last, &mut acc);
+        qk_keys::<R, SPLIT, V>(qp, kp, hd, last, &mut acc);
         let neg_inf = _mm256_set1_ps(f32::NEG_INFINITY);
         for (r, acc) in acc.iter_mut().enumerate() {
             let t = t1 + r;
@@ -238,6 +232,43 @@ unsafe fn scores<const R: usize>(
             *row.add(N - 1) = e[N - 1] * inv_sum;
         }
         R
+    }
+}
+
+/// Score registers `J0..J1` of query rows `r..r + R` (`qp` at row `r`):
+/// `acc[r][j] = sum over d of q[r][d] * kt[d][8j..8j + 8]`, in order of `d`
+/// (the last register masked to key 48 by `last`).
+///
+/// # Safety
+/// As for [`head`], with its checks done; `qp` valid for `R` rows of `hd`.
+#[inline(always)]
+unsafe fn qk_keys<const R: usize, const J0: usize, const J1: usize>(
+    qp: *const f32,
+    kp: *const f32,
+    hd: usize,
+    last: __m256i,
+    acc: &mut [[__m256; V]; R],
+) {
+    // SAFETY: see `head`.
+    unsafe {
+        let mut part = [[_mm256_setzero_ps(); V]; R];
+        for d in 0..hd {
+            let kr = kp.add(d * N);
+            let qd: [__m256; R] = core::array::from_fn(|r| _mm256_set1_ps(*qp.add(r * hd + d)));
+            for j in J0..J1 {
+                let k = if j + 1 < V {
+                    _mm256_loadu_ps(kr.add(8 * j))
+                } else {
+                    _mm256_maskload_ps(kr.add(8 * j), last)
+                };
+                for r in 0..R {
+                    part[r][j] = _mm256_add_ps(part[r][j], _mm256_mul_ps(qd[r], k));
+                }
+            }
+        }
+        for r in 0..R {
+            acc[r][J0..J1].copy_from_slice(&part[r][J0..J1]);
+        }
     }
 }
 
