@@ -286,6 +286,20 @@ fn avx512_floats(kernels: &Kernels) -> bool {
     }
 }
 
+/// Whether the float steps run in the AVX2 build.
+#[inline(always)]
+fn avx2_floats(kernels: &Kernels) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        kernels.float_build() == FloatBuild::X86Avx2
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = kernels;
+        false
+    }
+}
+
 /// Whether the float steps run in an x86 vector build, AVX2 or AVX-512
 /// (where the x86 window attention runs, in the build's vector width).
 #[inline(always)]
@@ -1022,6 +1036,7 @@ fn attention<N: Numerics>(
     #[cfg(not(target_arch = "x86_64"))]
     let head_biases: Option<[[f32; RELATIVE]; 0]> = None;
     let avx512 = avx512_floats(ctx.kernels);
+    let avx2 = avx2_floats(ctx.kernels);
     for wr in 0..windows {
         for wc in 0..windows {
             let (token, region) = window_tokens(wr, wc, side, shifted);
@@ -1062,14 +1077,28 @@ fn attention<N: Numerics>(
                         out,
                         false,
                     );
-                    add_bias(out, &blk.qkv.bias[lo..lo + hd]);
+                    // The AVX2 build adds the keys' bias as it transposes them.
+                    if part != 1 || !avx2 {
+                        add_bias(out, &blk.qkv.bias[lo..lo + hd]);
+                    }
                 }
                 let kt = &mut bufs.qkv[n * hd..][..n * hd];
                 #[cfg(target_arch = "x86_64")]
-                // SAFETY: `avx512` is only set with the AVX-512 float build,
-                // whose kernels require AVX-512 F.
-                let transposed =
-                    avx512 && unsafe { x86::transpose_keys(&bufs.tile_out[..n * hd], hd, kt) };
+                let transposed = if avx2 {
+                    let k_bias = &blk.qkv.bias[dim + h * hd..][..hd];
+                    let k = &mut bufs.tile_out[..n * hd];
+                    // SAFETY: `avx2` is only set with the AVX2 float build,
+                    // whose kernels require AVX2.
+                    let done = unsafe { x86_avx2::transpose_keys(k, hd, k_bias, kt) };
+                    if !done {
+                        add_bias(k, k_bias);
+                    }
+                    done
+                } else {
+                    // SAFETY: `avx512` is only set with the AVX-512 float build,
+                    // whose kernels require AVX-512 F.
+                    avx512 && unsafe { x86::transpose_keys(&bufs.tile_out[..n * hd], hd, kt) }
+                };
                 #[cfg(not(target_arch = "x86_64"))]
                 let transposed = false;
                 if !transposed {

@@ -91,6 +91,87 @@ unsafe fn exp8(x: __m256) -> __m256 {
     }
 }
 
+/// The 8 x 8 transpose of eight registers (rows to columns).
+///
+/// # Safety
+/// AVX2 must be available.
+#[inline(always)]
+unsafe fn transpose8(r: [__m256; 8]) -> [__m256; 8] {
+    // SAFETY: register operations only; AVX2 is enabled by the caller.
+    unsafe {
+        let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+        let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+        let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+        let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+        let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+        let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+        let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+        let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+        let u0 = _mm256_shuffle_ps::<0b01_00_01_00>(t0, t2);
+        let u1 = _mm256_shuffle_ps::<0b11_10_11_10>(t0, t2);
+        let u2 = _mm256_shuffle_ps::<0b01_00_01_00>(t1, t3);
+        let u3 = _mm256_shuffle_ps::<0b11_10_11_10>(t1, t3);
+        let u4 = _mm256_shuffle_ps::<0b01_00_01_00>(t4, t6);
+        let u5 = _mm256_shuffle_ps::<0b11_10_11_10>(t4, t6);
+        let u6 = _mm256_shuffle_ps::<0b01_00_01_00>(t5, t7);
+        let u7 = _mm256_shuffle_ps::<0b11_10_11_10>(t5, t7);
+        [
+            _mm256_permute2f128_ps::<0x20>(u0, u4),
+            _mm256_permute2f128_ps::<0x20>(u1, u5),
+            _mm256_permute2f128_ps::<0x20>(u2, u6),
+            _mm256_permute2f128_ps::<0x20>(u3, u7),
+            _mm256_permute2f128_ps::<0x31>(u0, u4),
+            _mm256_permute2f128_ps::<0x31>(u1, u5),
+            _mm256_permute2f128_ps::<0x31>(u2, u6),
+            _mm256_permute2f128_ps::<0x31>(u3, u7),
+        ]
+    }
+}
+
+/// The keys with their bias, transposed: `kt[d][t] = k[t][d] + bias[d]`
+/// (`k` is `49 x hd`, `kt` `hd x 49`): the portable `add_bias` then the
+/// copy into `kt`, in one pass (8 x 8 blocks by register transposes, the
+/// last token and the columns past a multiple of 8 one by one). Returns
+/// false (and does nothing) when a slice is too short.
+///
+/// # Safety
+/// AVX2 must be available.
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn transpose_keys(k: &[f32], hd: usize, bias: &[f32], kt: &mut [f32]) -> bool {
+    if k.len() < N * hd || kt.len() < N * hd || bias.len() < hd {
+        return false;
+    }
+    let (t8, d8) = (N - N % 8, hd - hd % 8);
+    // SAFETY: the lengths were checked above: blocks read rows `t0..t0 + 8
+    // <= 49` of `k` at columns `d0..d0 + 8 <= hd` and write rows `d0..d0 + 8`
+    // of `kt` at columns `t0..t0 + 8`; AVX2 is enabled.
+    unsafe {
+        let (kp, ktp) = (k.as_ptr(), kt.as_mut_ptr());
+        for d0 in (0..d8).step_by(8) {
+            let b = _mm256_loadu_ps(bias.as_ptr().add(d0));
+            for t0 in (0..t8).step_by(8) {
+                let rows = core::array::from_fn(|i| {
+                    _mm256_add_ps(_mm256_loadu_ps(kp.add((t0 + i) * hd + d0)), b)
+                });
+                for (j, c) in transpose8(rows).into_iter().enumerate() {
+                    _mm256_storeu_ps(ktp.add((d0 + j) * N + t0), c);
+                }
+            }
+        }
+    }
+    for t in t8..N {
+        for d in 0..d8 {
+            kt[d * N + t] = k[t * hd + d] + bias[d];
+        }
+    }
+    for t in 0..N {
+        for d in d8..hd {
+            kt[d * N + t] = k[t * hd + d] + bias[d];
+        }
+    }
+    true
+}
+
 /// One head's attention over a window: `q` (`49 x hd`, already scaled by
 /// `1 / sqrt(hd)`) is replaced by `softmax(q k^T + bias + mask) v`. `kt` is
 /// k transposed (`hd x 49`), `v` is `49 x hd`, `bias` the head's 169
@@ -344,6 +425,55 @@ mod tests {
             }
         }
         (p_ref, out_ref)
+    }
+
+    /// The fused bias and key transpose gives the portable `add_bias` and
+    /// copy's bits: heads of 1..=70 columns, NaN, infinities and signed
+    /// zeros; short slices do nothing.
+    #[test]
+    fn avx2_key_transpose_matches_the_portable_loops() {
+        if !std::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        for (case, hd) in [1usize, 3, 7, 8, 9, 16, 24, 31, 48, 49, 64, 70]
+            .into_iter()
+            .enumerate()
+        {
+            let mut k = values(N * hd, case as u32 + 1, 3.0);
+            let mut bias = values(hd, case as u32 + 50, 1.0);
+            k[0] = f32::NAN;
+            k[N * hd - 1] = f32::INFINITY;
+            k[(N * hd) / 2] = -0.0;
+            k[hd * 3 / 2] = f32::from_bits(0x7fc0_1234);
+            bias[hd - 1] = -0.0;
+            if hd > 2 {
+                bias[1] = f32::NEG_INFINITY;
+                bias[2] = 0.0;
+                k[2] = -0.0;
+            }
+            let mut with_bias = k.clone();
+            super::super::add_bias_portable(&mut with_bias, &bias);
+            let mut kt_ref = std::vec![0.0f32; N * hd];
+            for t in 0..N {
+                for d in 0..hd {
+                    kt_ref[d * N + t] = with_bias[t * hd + d];
+                }
+            }
+            let mut kt = std::vec![1.5f32; N * hd];
+            // SAFETY: AVX2 was detected above.
+            assert!(unsafe { transpose_keys(&k, hd, &bias, &mut kt) });
+            for (i, (a, b)) in kt.iter().zip(&kt_ref).enumerate() {
+                assert_eq!(a.to_bits(), b.to_bits(), "hd {hd} kt {i}");
+            }
+        }
+        let k = std::vec![0.0f32; N * 8];
+        let mut kt = k.clone();
+        // SAFETY: as above.
+        unsafe {
+            assert!(!transpose_keys(&k[..N * 8 - 1], 8, &[0.0; 8], &mut kt));
+            assert!(!transpose_keys(&k, 8, &[0.0; 7], &mut kt));
+            assert!(!transpose_keys(&k, 8, &[0.0; 8], &mut kt[..8]));
+        }
     }
 
     /// The AVX2 head gives the portable loops' bits: heads of 1..=70
