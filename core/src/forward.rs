@@ -286,6 +286,16 @@ fn avx512_floats(kernels: &Kernels) -> bool {
     }
 }
 
+/// Lanes of a query's row of expanded biases ([`BiasRows`]): 49 keys in
+/// seven 8-lane registers.
+const BIAS_ROW: usize = 56;
+/// A head's relative-position biases per query and key, for the AVX2 window
+/// attention (`x86_avx2::expand_bias`).
+type BiasRows = [[f32; BIAS_ROW]; WINDOW_TOKENS];
+/// The most heads whose biases a block expands (stages 0-2).
+#[cfg(target_arch = "x86_64")]
+const EXPANDED_HEADS: usize = 4;
+
 /// Whether the float steps run in the AVX2 build.
 #[inline(always)]
 fn avx2_floats(kernels: &Kernels) -> bool {
@@ -647,7 +657,12 @@ fn window_head<N: Numerics>(
     window_out: &mut [N::KernelIn],
     dim: usize,
     inv_att: f32,
-    (head_bias, shifted, avx512): (Option<&[f32; RELATIVE]>, bool, bool),
+    (head_bias, bias_rows, shifted, avx512): (
+        Option<&[f32; RELATIVE]>,
+        Option<&BiasRows>,
+        bool,
+        bool,
+    ),
 ) {
     let n = WINDOW_TOKENS;
     let (q, rest) = qkv.split_at_mut(n * hd);
@@ -658,7 +673,7 @@ fn window_head<N: Numerics>(
         *x *= q_scale;
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (head_bias, shifted, avx512);
+    let _ = (head_bias, bias_rows, shifted, avx512);
     #[cfg(target_arch = "x86_64")]
     if let Some(head_bias) = head_bias {
         let p = &mut scores[..n * n];
@@ -669,7 +684,7 @@ fn window_head<N: Numerics>(
             if avx512 {
                 x86::head(q, kt, v, hd, head_bias, region, shifted, p)
             } else {
-                x86_avx2::head(q, kt, v, hd, head_bias, region, shifted, p)
+                x86_avx2::head(q, kt, v, hd, head_bias, bias_rows, region, shifted, p)
             }
         };
         if done {
@@ -1035,6 +1050,19 @@ fn attention<N: Numerics>(
         x86_vector_floats(ctx.kernels).then(|| x86::head_biases(blk.relative_bias, heads));
     #[cfg(not(target_arch = "x86_64"))]
     let head_biases: Option<[[f32; RELATIVE]; 0]> = None;
+    // The AVX2 head loads each query's biases; expanded once per block where
+    // the block has several windows (and few heads).
+    #[cfg(target_arch = "x86_64")]
+    let bias_rows = match &head_biases {
+        Some(b) if avx2_floats(ctx.kernels) && side > WINDOW && heads <= EXPANDED_HEADS => {
+            Some(core::array::from_fn::<BiasRows, EXPANDED_HEADS, _>(|h| {
+                x86_avx2::expand_bias(&b[h])
+            }))
+        }
+        _ => None,
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let bias_rows: Option<[BiasRows; 0]> = None;
     let avx512 = avx512_floats(ctx.kernels);
     let avx2 = avx2_floats(ctx.kernels);
     for wr in 0..windows {
@@ -1119,7 +1147,12 @@ fn attention<N: Numerics>(
                     bufs.window_out,
                     dim,
                     1.0 / s_att,
-                    (head_biases.as_ref().and_then(|b| b.get(h)), shifted, avx512),
+                    (
+                        head_biases.as_ref().and_then(|b| b.get(h)),
+                        bias_rows.as_ref().and_then(|b| b.get(h)),
+                        shifted,
+                        avx512,
+                    ),
                 );
             }
             // The attention output exists only as kernel input; rebuild f32

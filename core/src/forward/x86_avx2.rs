@@ -19,7 +19,7 @@
 use core::arch::x86_64::*;
 
 use super::x86::REL;
-use super::{sum_by, EXP_CUTOFF, MASKED, RELATIVE};
+use super::{sum_by, BiasRows, EXP_CUTOFF, MASKED, RELATIVE};
 use crate::config::WINDOW_TOKENS;
 
 const N: usize = WINDOW_TOKENS;
@@ -31,7 +31,8 @@ const QK_ROWS: usize = 2;
 const SPLIT: usize = 4;
 /// Rows per `P v` block.
 const PV_ROWS: usize = 7;
-const _: () = assert!(N.is_multiple_of(PV_ROWS) && V * 8 <= REL[0].len());
+const _: () =
+    assert!(N.is_multiple_of(PV_ROWS) && V * 8 <= REL[0].len() && V * 8 == super::BIAS_ROW);
 
 /// The mask (all-ones lanes) of the first `n` (at most 8) lanes.
 ///
@@ -172,10 +173,18 @@ pub(super) unsafe fn transpose_keys(k: &[f32], hd: usize, bias: &[f32], kt: &mut
     true
 }
 
+/// A head's biases for every query row and key, `bias[REL[t][j]]` (the
+/// lanes past key 48 `bias[0]`, as the gather reads them): a block's
+/// windows then load the row instead of gathering it.
+pub(super) fn expand_bias(bias: &[f32; RELATIVE]) -> BiasRows {
+    core::array::from_fn(|t| core::array::from_fn(|j| bias[REL[t][j] as usize]))
+}
+
 /// One head's attention over a window: `q` (`49 x hd`, already scaled by
 /// `1 / sqrt(hd)`) is replaced by `softmax(q k^T + bias + mask) v`. `kt` is
 /// k transposed (`hd x 49`), `v` is `49 x hd`, `bias` the head's 169
-/// relative-position biases, `p` a `49 x 49` scratch. Returns false (and
+/// relative-position biases (or `rows`, their [`expand_bias`]), `p` a
+/// `49 x 49` scratch. Returns false (and
 /// does nothing) when a slice is too short.
 ///
 /// # Safety
@@ -188,6 +197,7 @@ pub(super) unsafe fn head(
     v: &[f32],
     hd: usize,
     bias: &[f32],
+    rows: Option<&BiasRows>,
     region: &[u8; N],
     masked: bool,
     p: &mut [f32],
@@ -219,9 +229,9 @@ pub(super) unsafe fn head(
         let mut t1 = 0;
         while t1 < N {
             t1 += if N - t1 >= QK_ROWS {
-                scores::<QK_ROWS>(q, kt, hd, bias, region, &regions, masked, p, t1)
+                scores::<QK_ROWS>(q, kt, hd, (bias, rows), region, &regions, masked, p, t1)
             } else {
-                scores::<1>(q, kt, hd, bias, region, &regions, masked, p, t1)
+                scores::<1>(q, kt, hd, (bias, rows), region, &regions, masked, p, t1)
             };
         }
         let mut j = 0;
@@ -247,7 +257,7 @@ unsafe fn scores<const R: usize>(
     q: &[f32],
     kt: &[f32],
     hd: usize,
-    bias: &[f32],
+    (bias, rows): (&[f32], Option<&BiasRows>),
     region: &[u8; N],
     regions: &[__m256i; V],
     masked: bool,
@@ -272,8 +282,13 @@ unsafe fn scores<const R: usize>(
             let own = _mm256_set1_epi32(i32::from(region[t]));
             let mut max = neg_inf;
             for j in 0..V {
-                let idx = _mm256_loadu_si256(rel.as_ptr().add(8 * j).cast());
-                let b = _mm256_i32gather_ps::<4>(bias.as_ptr(), idx);
+                let b = match rows {
+                    Some(rows) => _mm256_loadu_ps(rows[t].as_ptr().add(8 * j)),
+                    None => {
+                        let idx = _mm256_loadu_si256(rel.as_ptr().add(8 * j).cast());
+                        _mm256_i32gather_ps::<4>(bias.as_ptr(), idx)
+                    }
+                };
                 let mut l = _mm256_add_ps(acc[j], b);
                 if masked {
                     let same = _mm256_castsi256_ps(_mm256_cmpeq_epi32(own, regions[j]));
@@ -513,24 +528,29 @@ mod tests {
                         let h = heads - 1;
                         let (p_ref, out_ref) = portable(&q0, &kt, &v, hd, &bias, heads, h, &region);
                         let head_bias = super::super::x86::head_biases(&bias, heads)[h];
-                        let mut q = q0.clone();
-                        let mut p = std::vec![0.0f32; N * N];
-                        // SAFETY: AVX2 was detected above.
-                        let done = unsafe {
-                            head(&mut q, &kt, &v, hd, &head_bias, &region, shifted, &mut p)
-                        };
-                        assert!(done);
-                        for t1 in 0..N {
-                            for t2 in 0..N {
-                                assert_eq!(
-                                    p[t1 * N + t2].to_bits(),
-                                    p_ref[t2 * N + t1].to_bits(),
-                                    "hd {hd} special {special} p[{t1}][{t2}]"
-                                );
+                        let expanded = expand_bias(&head_bias);
+                        for rows in [None, Some(&expanded)] {
+                            let mut q = q0.clone();
+                            let mut p = std::vec![0.0f32; N * N];
+                            // SAFETY: AVX2 was detected above.
+                            let done = unsafe {
+                                head(
+                                    &mut q, &kt, &v, hd, &head_bias, rows, &region, shifted, &mut p,
+                                )
+                            };
+                            assert!(done);
+                            for t1 in 0..N {
+                                for t2 in 0..N {
+                                    assert_eq!(
+                                        p[t1 * N + t2].to_bits(),
+                                        p_ref[t2 * N + t1].to_bits(),
+                                        "hd {hd} special {special} p[{t1}][{t2}]"
+                                    );
+                                }
                             }
-                        }
-                        for (i, (a, b)) in q.iter().zip(&out_ref).enumerate() {
-                            assert_eq!(a.to_bits(), b.to_bits(), "hd {hd} out {i}");
+                            for (i, (a, b)) in q.iter().zip(&out_ref).enumerate() {
+                                assert_eq!(a.to_bits(), b.to_bits(), "hd {hd} out {i}");
+                            }
                         }
                     }
                 }
@@ -541,7 +561,7 @@ mod tests {
         let mut p = std::vec![0.0f32; N * N];
         let b = [0.0f32; RELATIVE];
         // SAFETY: as above.
-        assert!(!unsafe { head(&mut q, &kt, &v, 16, &b[..10], &[0; N], false, &mut p) });
+        assert!(!unsafe { head(&mut q, &kt, &v, 16, &b[..10], None, &[0; N], false, &mut p) });
         // SAFETY: as above.
         assert!(!unsafe {
             head(
@@ -550,12 +570,13 @@ mod tests {
                 &v,
                 16,
                 &b,
+                None,
                 &[0; N],
                 false,
                 &mut p,
             )
         });
         // SAFETY: as above.
-        assert!(!unsafe { head(&mut q, &kt, &v, 16, &b, &[0; N], false, &mut p[..N]) });
+        assert!(!unsafe { head(&mut q, &kt, &v, 16, &b, None, &[0; N], false, &mut p[..N]) });
     }
 }
