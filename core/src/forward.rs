@@ -1052,17 +1052,22 @@ fn attention<N: Numerics>(
     let head_biases: Option<[[f32; RELATIVE]; 0]> = None;
     // The AVX2 head loads each query's biases; expanded once per block where
     // the block has several windows (and few heads).
+    // Filled in place: built by value and moved, the 44 KB were copied
+    // several times per block.
+    #[cfg(target_arch = "x86_64")]
+    let mut expanded = [[[0.0f32; BIAS_ROW]; WINDOW_TOKENS]; EXPANDED_HEADS];
     #[cfg(target_arch = "x86_64")]
     let bias_rows = match &head_biases {
         Some(b) if avx2_floats(ctx.kernels) && side > WINDOW && heads <= EXPANDED_HEADS => {
-            Some(core::array::from_fn::<BiasRows, EXPANDED_HEADS, _>(|h| {
-                x86_avx2::expand_bias(&b[h])
-            }))
+            for (rows, bias) in expanded.iter_mut().zip(b).take(heads) {
+                x86_avx2::expand_bias(bias, rows);
+            }
+            Some(&expanded)
         }
         _ => None,
     };
     #[cfg(not(target_arch = "x86_64"))]
-    let bias_rows: Option<[BiasRows; 0]> = None;
+    let bias_rows: Option<&[BiasRows; 0]> = None;
     let avx512 = avx512_floats(ctx.kernels);
     let avx2 = avx2_floats(ctx.kernels);
     for wr in 0..windows {
@@ -1149,7 +1154,7 @@ fn attention<N: Numerics>(
                     1.0 / s_att,
                     (
                         head_biases.as_ref().and_then(|b| b.get(h)),
-                        bias_rows.as_ref().and_then(|b| b.get(h)),
+                        bias_rows.and_then(|b| b.get(h)),
                         shifted,
                         avx512,
                     ),

@@ -174,10 +174,14 @@ pub(super) unsafe fn transpose_keys(k: &[f32], hd: usize, bias: &[f32], kt: &mut
 }
 
 /// A head's biases for every query row and key, `bias[REL[t][j]]` (the
-/// lanes past key 48 `bias[0]`, as the gather reads them): a block's
-/// windows then load the row instead of gathering it.
-pub(super) fn expand_bias(bias: &[f32; RELATIVE]) -> BiasRows {
-    core::array::from_fn(|t| core::array::from_fn(|j| bias[REL[t][j] as usize]))
+/// lanes past key 48 `bias[0]`, as the gather reads them), into `rows`: a
+/// block's windows then load the row instead of gathering it.
+pub(super) fn expand_bias(bias: &[f32; RELATIVE], rows: &mut BiasRows) {
+    for (row, rel) in rows.iter_mut().zip(&REL) {
+        for (b, &i) in row.iter_mut().zip(rel) {
+            *b = bias[i as usize];
+        }
+    }
 }
 
 /// One head's attention over a window: `q` (`49 x hd`, already scaled by
@@ -528,7 +532,8 @@ mod tests {
                         let h = heads - 1;
                         let (p_ref, out_ref) = portable(&q0, &kt, &v, hd, &bias, heads, h, &region);
                         let head_bias = super::super::x86::head_biases(&bias, heads)[h];
-                        let expanded = expand_bias(&head_bias);
+                        let mut expanded = [[0.0f32; 56]; N];
+                        expand_bias(&head_bias, &mut expanded);
                         for rows in [None, Some(&expanded)] {
                             let mut q = q0.clone();
                             let mut p = std::vec![0.0f32; N * N];
