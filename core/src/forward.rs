@@ -286,6 +286,30 @@ fn avx512_floats(kernels: &Kernels) -> bool {
     }
 }
 
+/// Lanes of a query's row of expanded biases ([`BiasRows`]): 49 keys in
+/// seven 8-lane registers.
+const BIAS_ROW: usize = 56;
+/// A head's relative-position biases per query and key, for the AVX2 window
+/// attention (`x86_avx2::expand_bias`).
+type BiasRows = [[f32; BIAS_ROW]; WINDOW_TOKENS];
+/// The most heads whose biases a block expands (stages 0-2).
+#[cfg(target_arch = "x86_64")]
+const EXPANDED_HEADS: usize = 4;
+
+/// Whether the float steps run in the AVX2 build.
+#[inline(always)]
+fn avx2_floats(kernels: &Kernels) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        kernels.float_build() == FloatBuild::X86Avx2
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = kernels;
+        false
+    }
+}
+
 /// Whether the float steps run in an x86 vector build, AVX2 or AVX-512
 /// (where the x86 window attention runs, in the build's vector width).
 #[inline(always)]
@@ -633,7 +657,12 @@ fn window_head<N: Numerics>(
     window_out: &mut [N::KernelIn],
     dim: usize,
     inv_att: f32,
-    (head_bias, shifted, avx512): (Option<&[f32; RELATIVE]>, bool, bool),
+    (head_bias, bias_rows, shifted, avx512): (
+        Option<&[f32; RELATIVE]>,
+        Option<&BiasRows>,
+        bool,
+        bool,
+    ),
 ) {
     let n = WINDOW_TOKENS;
     let (q, rest) = qkv.split_at_mut(n * hd);
@@ -644,7 +673,7 @@ fn window_head<N: Numerics>(
         *x *= q_scale;
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (head_bias, shifted, avx512);
+    let _ = (head_bias, bias_rows, shifted, avx512);
     #[cfg(target_arch = "x86_64")]
     if let Some(head_bias) = head_bias {
         let p = &mut scores[..n * n];
@@ -655,7 +684,7 @@ fn window_head<N: Numerics>(
             if avx512 {
                 x86::head(q, kt, v, hd, head_bias, region, shifted, p)
             } else {
-                x86_avx2::head(q, kt, v, hd, head_bias, region, shifted, p)
+                x86_avx2::head(q, kt, v, hd, head_bias, bias_rows, region, shifted, p)
             }
         };
         if done {
@@ -1021,7 +1050,26 @@ fn attention<N: Numerics>(
         x86_vector_floats(ctx.kernels).then(|| x86::head_biases(blk.relative_bias, heads));
     #[cfg(not(target_arch = "x86_64"))]
     let head_biases: Option<[[f32; RELATIVE]; 0]> = None;
+    // The AVX2 head loads each query's biases; expanded once per block where
+    // the block has several windows (and few heads).
+    // Filled in place: built by value and moved, the 44 KB were copied
+    // several times per block.
+    #[cfg(target_arch = "x86_64")]
+    let mut expanded = [[[0.0f32; BIAS_ROW]; WINDOW_TOKENS]; EXPANDED_HEADS];
+    #[cfg(target_arch = "x86_64")]
+    let bias_rows = match &head_biases {
+        Some(b) if avx2_floats(ctx.kernels) && side > WINDOW && heads <= EXPANDED_HEADS => {
+            for (rows, bias) in expanded.iter_mut().zip(b).take(heads) {
+                x86_avx2::expand_bias(bias, rows);
+            }
+            Some(&expanded)
+        }
+        _ => None,
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let bias_rows: Option<&[BiasRows; 0]> = None;
     let avx512 = avx512_floats(ctx.kernels);
+    let avx2 = avx2_floats(ctx.kernels);
     for wr in 0..windows {
         for wc in 0..windows {
             let (token, region) = window_tokens(wr, wc, side, shifted);
@@ -1062,14 +1110,28 @@ fn attention<N: Numerics>(
                         out,
                         false,
                     );
-                    add_bias(out, &blk.qkv.bias[lo..lo + hd]);
+                    // The AVX2 build adds the keys' bias as it transposes them.
+                    if part != 1 || !avx2 {
+                        add_bias(out, &blk.qkv.bias[lo..lo + hd]);
+                    }
                 }
                 let kt = &mut bufs.qkv[n * hd..][..n * hd];
                 #[cfg(target_arch = "x86_64")]
-                // SAFETY: `avx512` is only set with the AVX-512 float build,
-                // whose kernels require AVX-512 F.
-                let transposed =
-                    avx512 && unsafe { x86::transpose_keys(&bufs.tile_out[..n * hd], hd, kt) };
+                let transposed = if avx2 {
+                    let k_bias = &blk.qkv.bias[dim + h * hd..][..hd];
+                    let k = &mut bufs.tile_out[..n * hd];
+                    // SAFETY: `avx2` is only set with the AVX2 float build,
+                    // whose kernels require AVX2.
+                    let done = unsafe { x86_avx2::transpose_keys(k, hd, k_bias, kt) };
+                    if !done {
+                        add_bias(k, k_bias);
+                    }
+                    done
+                } else {
+                    // SAFETY: `avx512` is only set with the AVX-512 float build,
+                    // whose kernels require AVX-512 F.
+                    avx512 && unsafe { x86::transpose_keys(&bufs.tile_out[..n * hd], hd, kt) }
+                };
                 #[cfg(not(target_arch = "x86_64"))]
                 let transposed = false;
                 if !transposed {
@@ -1090,7 +1152,12 @@ fn attention<N: Numerics>(
                     bufs.window_out,
                     dim,
                     1.0 / s_att,
-                    (head_biases.as_ref().and_then(|b| b.get(h)), shifted, avx512),
+                    (
+                        head_biases.as_ref().and_then(|b| b.get(h)),
+                        bias_rows.and_then(|b| b.get(h)),
+                        shifted,
+                        avx512,
+                    ),
                 );
             }
             // The attention output exists only as kernel input; rebuild f32

@@ -19,7 +19,7 @@
 use core::arch::x86_64::*;
 
 use super::x86::REL;
-use super::{sum_by, EXP_CUTOFF, MASKED, RELATIVE};
+use super::{sum_by, BiasRows, EXP_CUTOFF, MASKED, RELATIVE};
 use crate::config::WINDOW_TOKENS;
 
 const N: usize = WINDOW_TOKENS;
@@ -27,9 +27,12 @@ const N: usize = WINDOW_TOKENS;
 const V: usize = N.div_ceil(8);
 /// Query rows per scores block (14 accumulators).
 const QK_ROWS: usize = 2;
+/// Score registers in the first pass of [`qk_keys`].
+const SPLIT: usize = 4;
 /// Rows per `P v` block.
 const PV_ROWS: usize = 7;
-const _: () = assert!(N.is_multiple_of(PV_ROWS) && V * 8 <= REL[0].len());
+const _: () =
+    assert!(N.is_multiple_of(PV_ROWS) && V * 8 <= REL[0].len() && V * 8 == super::BIAS_ROW);
 
 /// The mask (all-ones lanes) of the first `n` (at most 8) lanes.
 ///
@@ -89,10 +92,103 @@ unsafe fn exp8(x: __m256) -> __m256 {
     }
 }
 
+/// The 8 x 8 transpose of eight registers (rows to columns).
+///
+/// # Safety
+/// AVX2 must be available.
+#[inline(always)]
+unsafe fn transpose8(r: [__m256; 8]) -> [__m256; 8] {
+    // SAFETY: register operations only; AVX2 is enabled by the caller.
+    unsafe {
+        let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+        let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+        let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+        let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+        let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+        let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+        let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+        let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+        let u0 = _mm256_shuffle_ps::<0b01_00_01_00>(t0, t2);
+        let u1 = _mm256_shuffle_ps::<0b11_10_11_10>(t0, t2);
+        let u2 = _mm256_shuffle_ps::<0b01_00_01_00>(t1, t3);
+        let u3 = _mm256_shuffle_ps::<0b11_10_11_10>(t1, t3);
+        let u4 = _mm256_shuffle_ps::<0b01_00_01_00>(t4, t6);
+        let u5 = _mm256_shuffle_ps::<0b11_10_11_10>(t4, t6);
+        let u6 = _mm256_shuffle_ps::<0b01_00_01_00>(t5, t7);
+        let u7 = _mm256_shuffle_ps::<0b11_10_11_10>(t5, t7);
+        [
+            _mm256_permute2f128_ps::<0x20>(u0, u4),
+            _mm256_permute2f128_ps::<0x20>(u1, u5),
+            _mm256_permute2f128_ps::<0x20>(u2, u6),
+            _mm256_permute2f128_ps::<0x20>(u3, u7),
+            _mm256_permute2f128_ps::<0x31>(u0, u4),
+            _mm256_permute2f128_ps::<0x31>(u1, u5),
+            _mm256_permute2f128_ps::<0x31>(u2, u6),
+            _mm256_permute2f128_ps::<0x31>(u3, u7),
+        ]
+    }
+}
+
+/// The keys with their bias, transposed: `kt[d][t] = k[t][d] + bias[d]`
+/// (`k` is `49 x hd`, `kt` `hd x 49`): the portable `add_bias` then the
+/// copy into `kt`, in one pass (8 x 8 blocks by register transposes, the
+/// last token and the columns past a multiple of 8 one by one). Returns
+/// false (and does nothing) when a slice is too short.
+///
+/// # Safety
+/// AVX2 must be available.
+#[target_feature(enable = "avx2")]
+pub(super) unsafe fn transpose_keys(k: &[f32], hd: usize, bias: &[f32], kt: &mut [f32]) -> bool {
+    if k.len() < N * hd || kt.len() < N * hd || bias.len() < hd {
+        return false;
+    }
+    let (t8, d8) = (N - N % 8, hd - hd % 8);
+    // SAFETY: the lengths were checked above: blocks read rows `t0..t0 + 8
+    // <= 49` of `k` at columns `d0..d0 + 8 <= hd` and write rows `d0..d0 + 8`
+    // of `kt` at columns `t0..t0 + 8`; AVX2 is enabled.
+    unsafe {
+        let (kp, ktp) = (k.as_ptr(), kt.as_mut_ptr());
+        for d0 in (0..d8).step_by(8) {
+            let b = _mm256_loadu_ps(bias.as_ptr().add(d0));
+            for t0 in (0..t8).step_by(8) {
+                let rows = core::array::from_fn(|i| {
+                    _mm256_add_ps(_mm256_loadu_ps(kp.add((t0 + i) * hd + d0)), b)
+                });
+                for (j, c) in transpose8(rows).into_iter().enumerate() {
+                    _mm256_storeu_ps(ktp.add((d0 + j) * N + t0), c);
+                }
+            }
+        }
+    }
+    for t in t8..N {
+        for d in 0..d8 {
+            kt[d * N + t] = k[t * hd + d] + bias[d];
+        }
+    }
+    for t in 0..N {
+        for d in d8..hd {
+            kt[d * N + t] = k[t * hd + d] + bias[d];
+        }
+    }
+    true
+}
+
+/// A head's biases for every query row and key, `bias[REL[t][j]]` (the
+/// lanes past key 48 `bias[0]`, as the gather reads them), into `rows`: a
+/// block's windows then load the row instead of gathering it.
+pub(super) fn expand_bias(bias: &[f32; RELATIVE], rows: &mut BiasRows) {
+    for (row, rel) in rows.iter_mut().zip(&REL) {
+        for (b, &i) in row.iter_mut().zip(rel) {
+            *b = bias[i as usize];
+        }
+    }
+}
+
 /// One head's attention over a window: `q` (`49 x hd`, already scaled by
 /// `1 / sqrt(hd)`) is replaced by `softmax(q k^T + bias + mask) v`. `kt` is
 /// k transposed (`hd x 49`), `v` is `49 x hd`, `bias` the head's 169
-/// relative-position biases, `p` a `49 x 49` scratch. Returns false (and
+/// relative-position biases (or `rows`, their [`expand_bias`]), `p` a
+/// `49 x 49` scratch. Returns false (and
 /// does nothing) when a slice is too short.
 ///
 /// # Safety
@@ -105,6 +201,7 @@ pub(super) unsafe fn head(
     v: &[f32],
     hd: usize,
     bias: &[f32],
+    rows: Option<&BiasRows>,
     region: &[u8; N],
     masked: bool,
     p: &mut [f32],
@@ -136,9 +233,9 @@ pub(super) unsafe fn head(
         let mut t1 = 0;
         while t1 < N {
             t1 += if N - t1 >= QK_ROWS {
-                scores::<QK_ROWS>(q, kt, hd, bias, region, &regions, masked, p, t1)
+                scores::<QK_ROWS>(q, kt, hd, (bias, rows), region, &regions, masked, p, t1)
             } else {
-                scores::<1>(q, kt, hd, bias, region, &regions, masked, p, t1)
+                scores::<1>(q, kt, hd, (bias, rows), region, &regions, masked, p, t1)
             };
         }
         let mut j = 0;
@@ -164,7 +261,7 @@ unsafe fn scores<const R: usize>(
     q: &[f32],
     kt: &[f32],
     hd: usize,
-    bias: &[f32],
+    (bias, rows): (&[f32], Option<&BiasRows>),
     region: &[u8; N],
     regions: &[__m256i; V],
     masked: bool,
@@ -176,20 +273,12 @@ unsafe fn scores<const R: usize>(
         let last = lanes(N - 8 * (V - 1));
         let mut acc = [[_mm256_setzero_ps(); V]; R];
         let (qp, kp) = (q.as_ptr().add(t1 * hd), kt.as_ptr());
-        for d in 0..hd {
-            let kr = kp.add(d * N);
-            let qd: [__m256; R] = core::array::from_fn(|r| _mm256_set1_ps(*qp.add(r * hd + d)));
-            for j in 0..V {
-                let k = if j + 1 < V {
-                    _mm256_loadu_ps(kr.add(8 * j))
-                } else {
-                    _mm256_maskload_ps(kr.add(8 * j), last)
-                };
-                for r in 0..R {
-                    acc[r][j] = _mm256_add_ps(acc[r][j], _mm256_mul_ps(qd[r], k));
-                }
-            }
-        }
+        // Two passes over the head dimension, keys 0..32 then 32..49, so
+        // that a pass's accumulators, query broadcasts and key fit the 16
+        // registers (all seven registers of two rows would spill one
+        // accumulator per step, its chain through the stack).
+        qk_keys::<R, 0, SPLIT>(qp, kp, hd, last, &mut acc);
+        qk_keys::<R, SPLIT, V>(qp, kp, hd, last, &mut acc);
         let neg_inf = _mm256_set1_ps(f32::NEG_INFINITY);
         for (r, acc) in acc.iter_mut().enumerate() {
             let t = t1 + r;
@@ -197,8 +286,13 @@ unsafe fn scores<const R: usize>(
             let own = _mm256_set1_epi32(i32::from(region[t]));
             let mut max = neg_inf;
             for j in 0..V {
-                let idx = _mm256_loadu_si256(rel.as_ptr().add(8 * j).cast());
-                let b = _mm256_i32gather_ps::<4>(bias.as_ptr(), idx);
+                let b = match rows {
+                    Some(rows) => _mm256_loadu_ps(rows[t].as_ptr().add(8 * j)),
+                    None => {
+                        let idx = _mm256_loadu_si256(rel.as_ptr().add(8 * j).cast());
+                        _mm256_i32gather_ps::<4>(bias.as_ptr(), idx)
+                    }
+                };
                 let mut l = _mm256_add_ps(acc[j], b);
                 if masked {
                     let same = _mm256_castsi256_ps(_mm256_cmpeq_epi32(own, regions[j]));
@@ -238,6 +332,43 @@ unsafe fn scores<const R: usize>(
             *row.add(N - 1) = e[N - 1] * inv_sum;
         }
         R
+    }
+}
+
+/// Score registers `J0..J1` of query rows `r..r + R` (`qp` at row `r`):
+/// `acc[r][j] = sum over d of q[r][d] * kt[d][8j..8j + 8]`, in order of `d`
+/// (the last register masked to key 48 by `last`).
+///
+/// # Safety
+/// As for [`head`], with its checks done; `qp` valid for `R` rows of `hd`.
+#[inline(always)]
+unsafe fn qk_keys<const R: usize, const J0: usize, const J1: usize>(
+    qp: *const f32,
+    kp: *const f32,
+    hd: usize,
+    last: __m256i,
+    acc: &mut [[__m256; V]; R],
+) {
+    // SAFETY: see `head`.
+    unsafe {
+        let mut part = [[_mm256_setzero_ps(); V]; R];
+        for d in 0..hd {
+            let kr = kp.add(d * N);
+            let qd: [__m256; R] = core::array::from_fn(|r| _mm256_set1_ps(*qp.add(r * hd + d)));
+            for j in J0..J1 {
+                let k = if j + 1 < V {
+                    _mm256_loadu_ps(kr.add(8 * j))
+                } else {
+                    _mm256_maskload_ps(kr.add(8 * j), last)
+                };
+                for r in 0..R {
+                    part[r][j] = _mm256_add_ps(part[r][j], _mm256_mul_ps(qd[r], k));
+                }
+            }
+        }
+        for r in 0..R {
+            acc[r][J0..J1].copy_from_slice(&part[r][J0..J1]);
+        }
     }
 }
 
@@ -315,6 +446,55 @@ mod tests {
         (p_ref, out_ref)
     }
 
+    /// The fused bias and key transpose gives the portable `add_bias` and
+    /// copy's bits: heads of 1..=70 columns, NaN, infinities and signed
+    /// zeros; short slices do nothing.
+    #[test]
+    fn avx2_key_transpose_matches_the_portable_loops() {
+        if !std::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        for (case, hd) in [1usize, 3, 7, 8, 9, 16, 24, 31, 48, 49, 64, 70]
+            .into_iter()
+            .enumerate()
+        {
+            let mut k = values(N * hd, case as u32 + 1, 3.0);
+            let mut bias = values(hd, case as u32 + 50, 1.0);
+            k[0] = f32::NAN;
+            k[N * hd - 1] = f32::INFINITY;
+            k[(N * hd) / 2] = -0.0;
+            k[hd * 3 / 2] = f32::from_bits(0x7fc0_1234);
+            bias[hd - 1] = -0.0;
+            if hd > 2 {
+                bias[1] = f32::NEG_INFINITY;
+                bias[2] = 0.0;
+                k[2] = -0.0;
+            }
+            let mut with_bias = k.clone();
+            super::super::add_bias_portable(&mut with_bias, &bias);
+            let mut kt_ref = std::vec![0.0f32; N * hd];
+            for t in 0..N {
+                for d in 0..hd {
+                    kt_ref[d * N + t] = with_bias[t * hd + d];
+                }
+            }
+            let mut kt = std::vec![1.5f32; N * hd];
+            // SAFETY: AVX2 was detected above.
+            assert!(unsafe { transpose_keys(&k, hd, &bias, &mut kt) });
+            for (i, (a, b)) in kt.iter().zip(&kt_ref).enumerate() {
+                assert_eq!(a.to_bits(), b.to_bits(), "hd {hd} kt {i}");
+            }
+        }
+        let k = std::vec![0.0f32; N * 8];
+        let mut kt = k.clone();
+        // SAFETY: as above.
+        unsafe {
+            assert!(!transpose_keys(&k[..N * 8 - 1], 8, &[0.0; 8], &mut kt));
+            assert!(!transpose_keys(&k, 8, &[0.0; 7], &mut kt));
+            assert!(!transpose_keys(&k, 8, &[0.0; 8], &mut kt[..8]));
+        }
+    }
+
     /// The AVX2 head gives the portable loops' bits: heads of 1..=70
     /// columns, shifted windows and not, several heads' biases, and NaN,
     /// infinities and signed zeros in the inputs; short slices do nothing.
@@ -352,24 +532,30 @@ mod tests {
                         let h = heads - 1;
                         let (p_ref, out_ref) = portable(&q0, &kt, &v, hd, &bias, heads, h, &region);
                         let head_bias = super::super::x86::head_biases(&bias, heads)[h];
-                        let mut q = q0.clone();
-                        let mut p = std::vec![0.0f32; N * N];
-                        // SAFETY: AVX2 was detected above.
-                        let done = unsafe {
-                            head(&mut q, &kt, &v, hd, &head_bias, &region, shifted, &mut p)
-                        };
-                        assert!(done);
-                        for t1 in 0..N {
-                            for t2 in 0..N {
-                                assert_eq!(
-                                    p[t1 * N + t2].to_bits(),
-                                    p_ref[t2 * N + t1].to_bits(),
-                                    "hd {hd} special {special} p[{t1}][{t2}]"
-                                );
+                        let mut expanded = [[0.0f32; 56]; N];
+                        expand_bias(&head_bias, &mut expanded);
+                        for rows in [None, Some(&expanded)] {
+                            let mut q = q0.clone();
+                            let mut p = std::vec![0.0f32; N * N];
+                            // SAFETY: AVX2 was detected above.
+                            let done = unsafe {
+                                head(
+                                    &mut q, &kt, &v, hd, &head_bias, rows, &region, shifted, &mut p,
+                                )
+                            };
+                            assert!(done);
+                            for t1 in 0..N {
+                                for t2 in 0..N {
+                                    assert_eq!(
+                                        p[t1 * N + t2].to_bits(),
+                                        p_ref[t2 * N + t1].to_bits(),
+                                        "hd {hd} special {special} p[{t1}][{t2}]"
+                                    );
+                                }
                             }
-                        }
-                        for (i, (a, b)) in q.iter().zip(&out_ref).enumerate() {
-                            assert_eq!(a.to_bits(), b.to_bits(), "hd {hd} out {i}");
+                            for (i, (a, b)) in q.iter().zip(&out_ref).enumerate() {
+                                assert_eq!(a.to_bits(), b.to_bits(), "hd {hd} out {i}");
+                            }
                         }
                     }
                 }
@@ -380,7 +566,7 @@ mod tests {
         let mut p = std::vec![0.0f32; N * N];
         let b = [0.0f32; RELATIVE];
         // SAFETY: as above.
-        assert!(!unsafe { head(&mut q, &kt, &v, 16, &b[..10], &[0; N], false, &mut p) });
+        assert!(!unsafe { head(&mut q, &kt, &v, 16, &b[..10], None, &[0; N], false, &mut p) });
         // SAFETY: as above.
         assert!(!unsafe {
             head(
@@ -389,12 +575,13 @@ mod tests {
                 &v,
                 16,
                 &b,
+                None,
                 &[0; N],
                 false,
                 &mut p,
             )
         });
         // SAFETY: as above.
-        assert!(!unsafe { head(&mut q, &kt, &v, 16, &b, &[0; N], false, &mut p[..N]) });
+        assert!(!unsafe { head(&mut q, &kt, &v, 16, &b, None, &[0; N], false, &mut p[..N]) });
     }
 }
