@@ -532,6 +532,10 @@ fn band(p: usize, side: usize) -> u8 {
 ///
 /// The `micromath-exp` feature puts micromath's `exp` here instead (measured
 /// and not used by default: more instructions, less accurate; README).
+#[cfg_attr(
+    all(tfgrasp_arm_fpv5, not(feature = "micromath-exp"), not(test)),
+    allow(dead_code)
+)]
 #[inline(always)]
 fn exp(x: f32) -> f32 {
     #[cfg(feature = "micromath-exp")]
@@ -546,20 +550,49 @@ fn exp(x: f32) -> f32 {
     let cut = x < EXP_CUTOFF;
     let x = x.max(EXP_CUTOFF);
     // Round to nearest by adding and subtracting 1.5 * 2^23 (|x log2 e| < 2^22).
-    const ROUND: f32 = 12_582_912.0;
-    let k = (x * core::f32::consts::LOG2_E + ROUND) - ROUND;
+    let k = (x * core::f32::consts::LOG2_E + EXP_ROUND) - EXP_ROUND;
     // ln 2 split in two (Cody-Waite) so that r keeps its precision for large k.
-    let r = (x - k * 0.693_145_75) - k * 1.428_606_8e-6;
-    let p = 1.0
-        + r * (1.0
-            + r * (0.5
-                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    let r = (x - k * EXP_LN2_HI) - k * EXP_LN2_LO;
+    let [c6, c5, c4, c3] = EXP_TAYLOR;
+    let p = 1.0 + r * (1.0 + r * (0.5 + r * (c3 + r * (c4 + r * (c5 + r * c6)))));
     // 2^k through the exponent bits; k is in [-44, 0] here.
     let e = p * f32::from_bits(((k as i32 + 127) as u32) << 23);
     if cut {
         0.0
     } else {
         e
+    }
+}
+
+/// [`exp`]'s rounding constant, 1.5 * 2^23.
+const EXP_ROUND: f32 = 12_582_912.0;
+/// [`exp`]'s ln 2, high and low parts.
+const EXP_LN2_HI: f32 = 0.693_145_75;
+const EXP_LN2_LO: f32 = 1.428_606_8e-6;
+/// [`exp`]'s Taylor coefficients of degree 6 down to 3.
+const EXP_TAYLOR: [f32; 4] = [1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0];
+
+/// `e^(x - max)` ([`exp`]) of every element of a softmax row, as
+/// `arm::exp_row` computes it: the same operations on each element, except
+/// that `2^k` takes its exponent from the bits of `t = x log2 e + 1.5 * 2^23`
+/// (`k = t - 1.5 * 2^23`, an integer in [-44, 0] for `x` in [-30, 0], so
+/// `t`'s bits are `0x4B40_0000 + k` and `(bits(t) << 23) + (127 << 23)` is
+/// `(k + 127) << 23`) instead of converting `k` to an integer. The same bits
+/// as [`exp`] wherever `x - max <= 0` or is NaN (every element at most the
+/// row's largest, `max`), as the tests check.
+#[cfg(test)]
+fn exp_row_model(row: &mut [f32], max: f32) {
+    let [c6, c5, c4, c3] = EXP_TAYLOR;
+    for l in row.iter_mut() {
+        let x = *l - max;
+        let cut = EXP_CUTOFF > x;
+        let x = x.max(EXP_CUTOFF);
+        let t = EXP_ROUND + x * core::f32::consts::LOG2_E;
+        let k = t - EXP_ROUND;
+        let r = (x - k * EXP_LN2_HI) - k * EXP_LN2_LO;
+        let p = 1.0 + r * (1.0 + r * (0.5 + r * (c3 + r * (c4 + r * (c5 + r * c6)))));
+        let scale = f32::from_bits((t.to_bits() << 23).wrapping_add(127 << 23));
+        *l = if cut { 0.0 } else { p * scale };
     }
 }
 
@@ -784,6 +817,9 @@ fn scores_block<const R: usize>(
     }
     let mut inv_sum = [0.0f32; R];
     for ((acc, max), inv_sum) in acc.iter_mut().zip(max).zip(&mut inv_sum) {
+        #[cfg(all(tfgrasp_arm_fpv5, not(feature = "micromath-exp")))]
+        arm::exp_row(acc, max);
+        #[cfg(not(all(tfgrasp_arm_fpv5, not(feature = "micromath-exp"))))]
         for l in acc.iter_mut() {
             *l = exp(*l - max);
         }
@@ -2380,6 +2416,51 @@ mod tests {
         assert_eq!(exp(EXP_CUTOFF - 0.001), 0.0);
         assert_eq!(exp(-200.0), 0.0);
         assert_eq!(exp(f32::NEG_INFINITY), 0.0);
+    }
+
+    /// `arm::exp_row`'s operations (its Rust model) give [`exp`]'s bits on
+    /// every `x - max <= 0`: a sweep of the non-positive f32 bit patterns
+    /// (with `max` 0: subnormals, -0, -inf and NaN included), and softmax
+    /// rows below their largest.
+    #[test]
+    fn exp_row_model_gives_exp_bits() {
+        let mut xs = std::vec::Vec::new();
+        let mut bits = 0x8000_0000u32;
+        while bits >= 0x8000_0000 {
+            xs.push(f32::from_bits(bits));
+            bits = match bits.checked_add(997) {
+                Some(b) => b,
+                None => break,
+            };
+        }
+        xs.extend([
+            0.0,
+            -0.0,
+            f32::NAN,
+            -f32::NAN,
+            f32::NEG_INFINITY,
+            EXP_CUTOFF,
+        ]);
+        xs.extend((0..200_000).map(|i| -(i as f32) * 0.000_16));
+        for chunk in xs.chunks(WINDOW_TOKENS) {
+            let mut row = [0.0f32; WINDOW_TOKENS];
+            row[..chunk.len()].copy_from_slice(chunk);
+            let mut by = row;
+            exp_row_model(&mut by, 0.0);
+            for (x, e) in row.iter().zip(by) {
+                assert_eq!(e.to_bits(), exp(*x - 0.0).to_bits(), "x = {x:e}");
+            }
+        }
+        let mut rng = test_rng(11);
+        for _ in 0..2_000 {
+            let mut row: [f32; WINDOW_TOKENS] = core::array::from_fn(|_| rng(40.0));
+            let max = row.iter().fold(f32::NEG_INFINITY, |m, v| m.max(*v));
+            let want: std::vec::Vec<f32> = row.iter().map(|l| exp(l - max)).collect();
+            exp_row_model(&mut row, max);
+            for (e, w) in row.iter().zip(want) {
+                assert_eq!(e.to_bits(), w.to_bits());
+            }
+        }
     }
 
     #[test]

@@ -521,3 +521,131 @@ pub(super) fn write_p3(
     }
     true
 }
+
+/// `row[i] = exp(row[i] - max)` ([`super::exp`]) over a softmax row whose
+/// largest element is `max`, as assembly: per 7 elements one `VLDM` and one
+/// `VSTM`, and per element [`super::exp`]'s operations in its order (`VSUB`
+/// of the maximum, the cut-off compared with `VCMP`/`VMRS`, `VMAXNM` with the
+/// cut-off, `VMLA.F32`/`VMLS.F32`, a rounded multiply then a rounded add or
+/// subtract, for `k`, `r` and the polynomial's six steps (each from a copy
+/// of its constant), `VMUL` by `2^k` and `VSELGT` of 0 where cut), except
+/// that `2^k` takes its exponent from the bits of `x log2 e + 1.5 * 2^23`
+/// with one `ADD` instead of converting `k`: the same bits for every element
+/// at most `max` or NaN (`super::exp_row_model`, tested on the host against
+/// `exp`). 26 instructions an element, where the compiled loop took about
+/// 32. Not inlined (flash).
+#[cfg(all(tfgrasp_arm_fpv5, not(feature = "micromath-exp")))]
+#[inline(never)]
+pub(super) fn exp_row(row: &mut [f32; super::WINDOW_TOKENS], max: f32) {
+    const _: () = assert!(super::WINDOW_TOKENS == 7 * super::WINDOW && super::WINDOW == 7);
+    let [c6, c5, c4, c3] = super::EXP_TAYLOR;
+    // s17..s26 in this order.
+    let constants: [f32; 10] = [
+        super::EXP_CUTOFF,
+        core::f32::consts::LOG2_E,
+        super::EXP_ROUND,
+        super::EXP_LN2_HI,
+        super::EXP_LN2_LO,
+        c6,
+        c5,
+        c4,
+        c3,
+        0.0,
+    ];
+    // One element in $x (s8..s14): x - max, the cut-off's flags, then exp
+    // with t in s1, k in s2 and the polynomial in s0 and s3.
+    macro_rules! element {
+        ($x:literal) => {
+            concat!(
+                "vsub.f32 ",
+                $x,
+                ", ",
+                $x,
+                ", s16\n",
+                "vcmp.f32 s17, ",
+                $x,
+                "\n",
+                "vmrs APSR_nzcv, fpscr\n",
+                "vmaxnm.f32 ",
+                $x,
+                ", ",
+                $x,
+                ", s17\n",
+                "vmov.f32 s1, s19\n",
+                "vmla.f32 s1, ",
+                $x,
+                ", s18\n",
+                "vsub.f32 s2, s1, s19\n",
+                "vmls.f32 ",
+                $x,
+                ", s2, s20\n",
+                "vmls.f32 ",
+                $x,
+                ", s2, s21\n",
+                "vmov.f32 s3, s23\n",
+                "vmla.f32 s3, ",
+                $x,
+                ", s22\n",
+                "vmov.f32 s0, s24\n",
+                "vmla.f32 s0, ",
+                $x,
+                ", s3\n",
+                "vmov.f32 s3, s25\n",
+                "vmla.f32 s3, ",
+                $x,
+                ", s0\n",
+                "vmov.f32 s0, #0.5\n",
+                "vmla.f32 s0, ",
+                $x,
+                ", s3\n",
+                "vmov.f32 s3, #1.0\n",
+                "vmla.f32 s3, ",
+                $x,
+                ", s0\n",
+                "vmov.f32 s0, #1.0\n",
+                "vmla.f32 s0, ",
+                $x,
+                ", s3\n",
+                "vmov {t}, s1\n",
+                "add {t}, {one}, {t}, lsl #23\n",
+                "vmov s1, {t}\n",
+                "vmul.f32 s0, s0, s1\n",
+                "vselgt.f32 ",
+                $x,
+                ", s26, s0\n",
+            )
+        };
+    }
+    // SAFETY: 7 iterations read and write 7 floats of `row` (49) each;
+    // `constants` is 10 floats. FPU registers s0-s3, s8-s14 and s16-s26 are
+    // declared clobbered (d0, d1, d4-d13); the flags are declared changed
+    // (no `preserves_flags`); no stack use.
+    unsafe {
+        core::arch::asm!(
+            "vmov s16, {max}",
+            "vldm {c}, {{s17-s26}}",
+            "2:",
+            "vldm {p}, {{s8-s14}}",
+            element!("s8"),
+            element!("s9"),
+            element!("s10"),
+            element!("s11"),
+            element!("s12"),
+            element!("s13"),
+            element!("s14"),
+            "vstmia {p}!, {{s8-s14}}",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            max = in(reg) max.to_bits(),
+            c = in(reg) constants.as_ptr(),
+            one = in(reg) 127u32 << 23,
+            p = inout(reg) row.as_mut_ptr() => _,
+            n = inout(reg) super::WINDOW => _,
+            t = out(reg) _,
+            out("d0") _, out("d1") _, out("d4") _, out("d5") _,
+            out("d6") _, out("d7") _, out("d8") _, out("d9") _,
+            out("d10") _, out("d11") _, out("d12") _, out("d13") _,
+            options(nostack),
+        );
+    }
+}
