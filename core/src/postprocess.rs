@@ -227,31 +227,49 @@ fn blur_in_place<Q: MapElem, const L: usize>(p: &mut [Q; MAP_PIXELS], scale: f32
     if k.radius == 0 {
         return;
     }
+    let (w, radius) = (&k.w, k.radius.min(MAX_RADIUS));
     if L == 1 {
         // The one-pixel build (embedded targets): a column, then a row, in a
-        // line buffer, each pixel by `Kernel::apply` (the same operations and
-        // order as the strips below, fewer instructions than their `L = 1`
-        // form on a scalar core).
-        let mut line = [0f32; SIDE];
+        // line buffer with its end values repeated `MAX_RADIUS` times each
+        // side (mode `'nearest'`, as `Kernel::apply`'s clamped indices),
+        // each pixel with `Kernel::apply`'s operations in its order (fewer
+        // instructions than the strips' `L = 1` form on a scalar core, and
+        // than `Kernel::apply`'s two index clamps per tap).
+        let mut line = [0f32; SIDE + 2 * MAX_RADIUS];
+        // Pixel `i` of a line blurred from its padded copy.
+        let blurred = |line: &[f32; SIDE + 2 * MAX_RADIUS], i: usize| {
+            let win = &line[i..][..2 * MAX_RADIUS + 1];
+            let mut acc = w[0] * win[MAX_RADIUS];
+            for kk in 1..radius + 1 {
+                acc += (win[MAX_RADIUS + kk] + win[MAX_RADIUS - kk]) * w[kk];
+            }
+            acc
+        };
+        let pad = |line: &mut [f32; SIDE + 2 * MAX_RADIUS]| {
+            let (first, last) = (line[MAX_RADIUS], line[MAX_RADIUS + SIDE - 1]);
+            line[..MAX_RADIUS].fill(first);
+            line[MAX_RADIUS + SIDE..].fill(last);
+        };
         for c in 0..SIDE {
-            for (r, l) in line.iter_mut().enumerate() {
+            for (r, l) in line[MAX_RADIUS..][..SIDE].iter_mut().enumerate() {
                 *l = p[r * SIDE + c].decode(scale);
             }
+            pad(&mut line);
             for r in 0..SIDE {
-                p[r * SIDE + c] = Q::encode(k.apply(r, |i| line[i]), scale);
+                p[r * SIDE + c] = Q::encode(blurred(&line, r), scale);
             }
         }
         for row in p.chunks_exact_mut(SIDE) {
-            for (l, v) in line.iter_mut().zip(row.iter()) {
+            for (l, v) in line[MAX_RADIUS..][..SIDE].iter_mut().zip(row.iter()) {
                 *l = v.decode(scale);
             }
+            pad(&mut line);
             for (c, v) in row.iter_mut().enumerate() {
-                *v = Q::encode(k.apply(c, |i| line[i]), scale);
+                *v = Q::encode(blurred(&line, c), scale);
             }
         }
         return;
     }
-    let (w, radius) = (&k.w, k.radius.min(MAX_RADIUS));
     let mut strip = [[0f32; L]; SIDE];
     for c0 in (0..SIDE).step_by(L) {
         for (r, s) in strip.iter_mut().enumerate() {
