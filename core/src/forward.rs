@@ -1109,9 +1109,11 @@ fn attention<N: Numerics>(
                 #[cfg(not(target_arch = "x86_64"))]
                 let transposed = false;
                 if !transposed {
-                    for t in 0..n {
-                        for (d, &kv) in bufs.tile_out[t * hd..][..hd].iter().enumerate() {
-                            kt[d * n + t] = kv;
+                    // Key t's row into column t (a strided walk, without an
+                    // index and its bounds check per element).
+                    for (t, row) in bufs.tile_out[..n * hd].chunks_exact(hd).enumerate() {
+                        for (k, &kv) in kt[t..].iter_mut().step_by(n).zip(row) {
+                            *k = kv;
                         }
                     }
                 }
