@@ -5,7 +5,7 @@
 use libfuzzer_sys::fuzz_target;
 use tfgrasp_core::config::MAP_PIXELS;
 use tfgrasp_core::maps::{GraspMaps, MapElem, MapScales};
-use tfgrasp_core::postprocess::{detect_grasps, PostParams};
+use tfgrasp_core::postprocess::{detect_grasps, AngleAverage, PostParams};
 use tfgrasp_core::Grasp;
 
 struct Bytes<'a>(&'a [u8]);
@@ -109,6 +109,12 @@ fuzz_target!(|data: &[u8]| {
         },
         threshold: b.f32(0.005) - 0.1,
         width_scale: b.f32(1.0),
+        // Bit 2 of the first byte (bits 0-1 pick the plane types).
+        angle_average: if kind & 4 == 0 {
+            AngleAverage::Axial
+        } else {
+            AngleAverage::Linear
+        },
     };
     let quant = b.u8() % 64;
     let lens = [0; 3].map(|_| match b.u8() {
