@@ -179,7 +179,14 @@ macro_rules! float_numerics {
 float_numerics!(F32, Precision::F32, f32, f32);
 float_numerics!(F16, Precision::F16, f16, f16);
 
-/// Symmetric int8 quantisation: `round(value / scale)` clamped to ±127.
+/// The largest f32 below 0.5: `trunc(|q| + HALF_BELOW)` is `|q|` rounded
+/// to the nearest integer, ties away from zero, for every f32 (where
+/// `|q| + 0.5` rounds 0.49999997 up to 1), so the portable quantisation
+/// equals an FPv5 `VCVTA` (round to nearest, ties away) bit for bit.
+pub const HALF_BELOW: f32 = 0.499_999_97;
+
+/// Symmetric int8 quantisation: `round(value / scale)` (to nearest, ties
+/// away from zero) clamped to ±127; NaN gives 0.
 #[inline(always)]
 pub fn quantize_i8(value: f32, inv_scale: f32) -> i8 {
     if cfg!(tfgrasp_arm_fpu) {
@@ -189,9 +196,9 @@ pub fn quantize_i8(value: f32, inv_scale: f32) -> i8 {
     // Round half away from zero without libm, clamped in float (NaN gives 0),
     // so that a loop of these vectorises without the fix-ups of a saturating cast.
     let r = if q >= 0.0 {
-        (q + 0.5).min(127.0)
+        (q + HALF_BELOW).min(127.0)
     } else if q < 0.0 {
-        (q - 0.5).max(-127.0)
+        (q - HALF_BELOW).max(-127.0)
     } else {
         0.0
     };
@@ -200,25 +207,24 @@ pub fn quantize_i8(value: f32, inv_scale: f32) -> i8 {
 }
 
 /// [`quantize_i8`] without branches, the same result for every input (what
-/// an Arm FPU runs, `VCVT.S32.F32` being a saturating truncation with NaN to
-/// 0): `|q| + 0.5` rounds as `q ± 0.5` does, mirrored (round to nearest
-/// is symmetric), so the magnitude is its saturating truncation clamped to
-/// 127 (`USAT`; NaN gives 0), and `q`'s sign bit then negates it (`EOR`
-/// and `SUB` with the bit spread by an arithmetic shift): 10 instructions
-/// an element on a Cortex-M7, where the half taking `q`'s sign bit and a
-/// signed clamp took 15.
+/// an Arm FPU without `VCVTA` runs, `VCVT.S32.F32` being a saturating
+/// truncation with NaN to 0): `|q| + HALF_BELOW` rounds as `q ± HALF_BELOW`
+/// does, mirrored (round to nearest is symmetric), so the magnitude is its
+/// saturating truncation clamped to 127 (`USAT`; NaN gives 0), and `q`'s
+/// sign bit then negates it (`EOR` and `SUB` with the bit spread by an
+/// arithmetic shift).
 #[inline(always)]
 pub fn quantize_i8_branch_free(value: f32, inv_scale: f32) -> i8 {
     let q = value * inv_scale;
-    let magnitude = ((q.abs() + 0.5) as i32).clamp(0, 127);
+    let magnitude = ((q.abs() + HALF_BELOW) as i32).clamp(0, 127);
     let sign = (q.to_bits() as i32) >> 31;
     ((magnitude ^ sign) - sign) as i8
 }
 
-/// The integer half of [`quantize_row`] for 4 elements: their truncated
-/// magnitudes (`$m0..$m3`, FPU registers) clamped, signed with the scaled
-/// values' sign bits (`$q0..$q3`), packed into one word and stored.
-#[cfg(tfgrasp_arm_fpu)]
+/// The integer half of [`quantize_row`]'s `VCVT` loop for 4 elements: their
+/// truncated magnitudes (`$m0..$m3`, FPU registers) clamped, signed with the
+/// scaled values' sign bits (`$q0..$q3`), packed into one word and stored.
+#[cfg(all(tfgrasp_arm_fpu, not(all(tfgrasp_arm_fpv5, tfgrasp_arm_dsp))))]
 macro_rules! quantize_row_word {
     ($m0:literal, $m1:literal, $m2:literal, $m3:literal,
      $q0:literal, $q1:literal, $q2:literal, $q3:literal) => {
@@ -262,16 +268,55 @@ macro_rules! quantize_row_word {
         )
     };
 }
+
+/// The integer half of [`quantize_row`]'s `VCVTA` loop for 4 elements: their
+/// rounded values (`$v0..$v3`, FPU registers, saturated to i32) clamped to
+/// [-128, 127] (`SSAT`), packed into one word (`BFI`), -128 taken to -127
+/// (two saturating byte negations, `QSUB8` from `{z}` = 0: -128 -> 127 ->
+/// -127, every other byte back to itself) and stored.
+#[cfg(all(tfgrasp_arm_fpv5, tfgrasp_arm_dsp))]
+macro_rules! quantize_rounded_word {
+    ($v0:literal, $v1:literal, $v2:literal, $v3:literal) => {
+        concat!(
+            "vmov {m0}, {m1}, ",
+            $v0,
+            ", ",
+            $v1,
+            "\n",
+            "vmov {m2}, {m3}, ",
+            $v2,
+            ", ",
+            $v3,
+            "\n",
+            "ssat {m0}, #8, {m0}\n",
+            "ssat {m1}, #8, {m1}\n",
+            "ssat {m2}, #8, {m2}\n",
+            "ssat {m3}, #8, {m3}\n",
+            "bfi {m0}, {m1}, #8, #8\n",
+            "bfi {m0}, {m2}, #16, #8\n",
+            "bfi {m0}, {m3}, #24, #8\n",
+            "qsub8 {m1}, {z}, {m0}\n",
+            "qsub8 {m0}, {z}, {m1}\n",
+            "str {m0}, [{d}], #4\n",
+        )
+    };
+}
+
 /// [`quantize_i8`] of each element of `src` into `dst` (as far as both go).
-/// On an Arm FPU eight elements an iteration run as assembly: the
-/// instructions the compiler emits for [`quantize_i8_branch_free`], in its
-/// order per element (`VMUL`, `VABS`, `VADD` of 0.5, the saturating
-/// `VCVT.S32.F32`, `USAT` to 7 bits, the sign restored by `EOR`/`SUB` with
-/// the value's sign bit spread by `ASR`), with one `VLDM` of the 8 inputs,
-/// 2-register `VMOV`s and the bytes packed (`BFI`) into one store per 4:
-/// 75 instructions per 8 elements where the compiled loop takes 11 an
-/// element. The rest of the row (fewer than 8) runs [`quantize_i8`]. Not
-/// inlined there: one copy for all its callers (flash).
+/// On an Arm FPU eight elements an iteration run as assembly, with one `VLDM`
+/// of the 8 inputs, 8 `VMUL` by the inverse scale, 2-register `VMOV`s and
+/// the bytes packed (`BFI`) into one store per 4:
+/// - FPv5 and the DSP extension (Cortex-M7, M55): `VCVTA.S32.F32` rounds to nearest, ties
+///   away from zero, saturating, NaN to 0 ([`HALF_BELOW`]'s rounding), then
+///   the integer clamp (see `quantize_rounded_word`): 43 instructions per 8.
+/// - Otherwise (Cortex-M4F; Armv8-M without DSP): the instructions the compiler emits for
+///   [`quantize_i8_branch_free`] in its order per element (`VABS`, `VADD` of
+///   [`HALF_BELOW`], the saturating `VCVT.S32.F32`, `USAT` to 7 bits, the
+///   sign restored by `EOR`/`SUB` with the sign bit spread by `ASR`): 75
+///   per 8, where the compiled loop takes 11 an element.
+///
+/// The rest of the row (fewer than 8) runs [`quantize_i8`]. Not inlined
+/// there: one copy for all its callers (flash).
 ///
 /// Elsewhere inlined, so that each x86 build of the forward pass (baseline,
 /// AVX2, AVX-512, see `forward::run`) vectorises the loop for its own target
@@ -283,17 +328,65 @@ pub fn quantize_row(src: &[f32], inv_scale: f32, dst: &mut [i8]) {
     let len = src.len().min(dst.len());
     #[allow(unused_mut)]
     let mut done = 0;
-    #[cfg(tfgrasp_arm_fpu)]
+    #[cfg(all(tfgrasp_arm_fpv5, tfgrasp_arm_dsp))]
     if len >= 8 {
         // SAFETY: `len / 8 >= 1` iterations read 8 floats from `src` and
         // write 8 bytes to `dst` each, within the first `len` elements of
         // both (any alignment: the Cortex-M7 allows unaligned word stores).
+        // FPU registers s0-s7 and s30 are declared clobbered (d0-d3, d15);
+        // no stack use.
+        unsafe {
+            core::arch::asm!(
+                "vmov s30, {inv}",
+                "2:",
+                "vldmia {s}!, {{s0-s7}}",
+                "vmul.f32 s0, s0, s30",
+                "vmul.f32 s1, s1, s30",
+                "vmul.f32 s2, s2, s30",
+                "vmul.f32 s3, s3, s30",
+                "vmul.f32 s4, s4, s30",
+                "vmul.f32 s5, s5, s30",
+                "vmul.f32 s6, s6, s30",
+                "vmul.f32 s7, s7, s30",
+                "vcvta.s32.f32 s0, s0",
+                "vcvta.s32.f32 s1, s1",
+                "vcvta.s32.f32 s2, s2",
+                "vcvta.s32.f32 s3, s3",
+                "vcvta.s32.f32 s4, s4",
+                "vcvta.s32.f32 s5, s5",
+                "vcvta.s32.f32 s6, s6",
+                "vcvta.s32.f32 s7, s7",
+                quantize_rounded_word!("s0", "s1", "s2", "s3"),
+                quantize_rounded_word!("s4", "s5", "s6", "s7"),
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                inv = in(reg) inv_scale.to_bits(),
+                z = in(reg) 0u32,
+                s = inout(reg) src.as_ptr() => _,
+                d = inout(reg) dst.as_mut_ptr() => _,
+                n = inout(reg) len / 8 => _,
+                m0 = out(reg) _,
+                m1 = out(reg) _,
+                m2 = out(reg) _,
+                m3 = out(reg) _,
+                out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                out("d15") _,
+                options(nostack),
+            );
+        }
+        done = len & !7;
+    }
+    #[cfg(all(tfgrasp_arm_fpu, not(all(tfgrasp_arm_fpv5, tfgrasp_arm_dsp))))]
+    if len >= 8 {
+        // SAFETY: `len / 8 >= 1` iterations read 8 floats from `src` and
+        // write 8 bytes to `dst` each, within the first `len` elements of
+        // both (any alignment: Armv7E-M allows unaligned word stores).
         // FPU registers s0-s15, s30 and s31 are declared clobbered (d0-d7,
         // d15); no stack use.
         unsafe {
             core::arch::asm!(
                 "vmov s30, {inv}",
-                "vmov.f32 s31, #0.5",
+                "vmov s31, {half}",
                 "2:",
                 "vldmia {s}!, {{s0-s7}}",
                 "vmul.f32 s0, s0, s30",
@@ -333,6 +426,7 @@ pub fn quantize_row(src: &[f32], inv_scale: f32, dst: &mut [i8]) {
                 "subs {n}, {n}, #1",
                 "bne 2b",
                 inv = in(reg) inv_scale.to_bits(),
+                half = in(reg) HALF_BELOW.to_bits(),
                 s = inout(reg) src.as_ptr() => _,
                 d = inout(reg) dst.as_mut_ptr() => _,
                 n = inout(reg) len / 8 => _,
@@ -900,6 +994,8 @@ mod tests {
         let cases = [
             (0.0, 0),
             (0.49, 0),
+            (0.499_999_97, 0),
+            (-0.499_999_97, 0),
             (0.5, 1),
             (-0.5, -1),
             (1.49, 1),
@@ -915,16 +1011,37 @@ mod tests {
         for (v, q) in cases {
             assert_eq!(quantize_i8(v, 1.0), q, "{v}");
         }
-        // The old saturating-cast formulation, on a sweep.
-        let mut v = -300.0f32;
-        while v < 300.0 {
-            let r = if v >= 0.0 { v + 0.5 } else { v - 0.5 };
+        // `f32::round` (ties away from zero, what `VCVTA` computes) clamped,
+        // on every tie k + 0.5 in the int8 range and past it, its
+        // neighbours, and a sweep of bit patterns over the whole f32 range.
+        let rounded = |v: f32| {
+            if v.is_nan() {
+                0
+            } else {
+                v.round().clamp(-127.0, 127.0) as i8
+            }
+        };
+        let mut values = std::vec::Vec::new();
+        for k in -140..140 {
+            let t = k as f32 + 0.5;
+            values.extend([
+                t,
+                f32::from_bits(t.to_bits() - 1),
+                f32::from_bits(t.to_bits() + 1),
+            ]);
+        }
+        let mut bits = 0u32;
+        while let Some(b) = bits.checked_add(9_973) {
+            values.push(f32::from_bits(b));
+            bits = b;
+        }
+        for v in values {
             assert_eq!(
                 quantize_i8(v, 1.0),
-                (r as i32).clamp(-127, 127) as i8,
-                "{v}"
+                rounded(v),
+                "{v:e} ({:#x})",
+                v.to_bits()
             );
-            v += 0.0137;
         }
     }
 

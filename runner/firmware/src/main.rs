@@ -14,6 +14,7 @@
 //! ```text
 //! calibration <ticks> <instructions of the calibration loop>
 //! kernels <name>                   (arm-dsp, or portable with `portable-kernels`)
+//! check quantize_row <values>      (see [`selfcheck`]; before the frame)
 //! phase <name> <ticks>             (set_input, each forward phase, detect)
 //! grasp <row> <col> <angle> <length> <jaw> <quality>   (frame pixels)
 //! memory arena=<B> stack=<B> image=<B> blob=<B> ram=<B> frame=<B>
@@ -27,6 +28,7 @@
 
 mod counter;
 mod image;
+mod selfcheck;
 mod stack;
 
 use core::fmt::Write;
@@ -90,6 +92,7 @@ enum Failure {
     Image(image::ImageError),
     Model(tfgrasp_core::BlobError),
     Engine(tfgrasp_core::EngineError),
+    Check(selfcheck::Mismatch),
     Output,
 }
 
@@ -99,6 +102,11 @@ impl core::fmt::Display for Failure {
             Self::Image(e) => write!(f, "{e}"),
             Self::Model(e) => write!(f, "invalid model: {e}"),
             Self::Engine(e) => write!(f, "{e}"),
+            Self::Check(m) => write!(
+                f,
+                "quantize_row gives {} where quantize_i8 gives {} (value bits {:08x}, inverse scale bits {:08x})",
+                m.row, m.element, m.value, m.inv_scale
+            ),
             Self::Output => f.write_str("semihosting output failed"),
         }
     }
@@ -146,6 +154,9 @@ fn run(out: &mut impl Write) -> Result<(), Failure> {
         counter::calibrate(),
         counter::CALIBRATION_INSTRUCTIONS
     )?;
+
+    let checked = selfcheck::quantize_row_matches_quantize_i8().map_err(Failure::Check)?;
+    writeln!(out, "check quantize_row {checked}")?;
 
     let blob = image::blob().map_err(Failure::Image)?;
     let frame = image::frame().map_err(Failure::Image)?;
