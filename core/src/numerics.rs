@@ -221,6 +221,59 @@ pub fn quantize_i8_branch_free(value: f32, inv_scale: f32) -> i8 {
     ((magnitude ^ sign) - sign) as i8
 }
 
+/// Values where int8 rounding can go wrong: zeros, ties and their
+/// neighbours, the clamp's edges, huge and subnormal values, infinities
+/// and NaNs with payloads: for checks of a quantiser against [`quantize_i8`]
+/// (with [`rounding_ties`]).
+pub const ROUNDING_SPECIALS: [f32; 32] = [
+    0.0f32,
+    -0.0,
+    0.5,
+    -0.5,
+    0.499_999_97,
+    -0.499_999_97,
+    0.500_000_06,
+    -0.500_000_06,
+    126.5,
+    -126.5,
+    127.0,
+    -127.0,
+    127.499_99,
+    -127.499_99,
+    127.5,
+    -127.5,
+    128.0,
+    -128.0,
+    1e30,
+    -1e30,
+    f32::MAX,
+    f32::MIN,
+    f32::MIN_POSITIVE,
+    -f32::MIN_POSITIVE,
+    1e-45,
+    -1e-45,
+    f32::INFINITY,
+    f32::NEG_INFINITY,
+    f32::NAN,
+    -f32::NAN,
+    f32::from_bits(0x7fc0_0001),
+    f32::from_bits(0xff80_0001),
+];
+
+/// Every tie `k + 0.5` of the int8 range and past it (k from -140 to 139) and
+/// its two f32 neighbours: where a rounding of [`quantize_i8`]'s goes wrong
+/// first.
+pub fn rounding_ties() -> impl Iterator<Item = f32> {
+    (-140i16..140).flat_map(|k| {
+        let t = f32::from(k) + 0.5;
+        [
+            t,
+            f32::from_bits(t.to_bits() - 1),
+            f32::from_bits(t.to_bits() + 1),
+        ]
+    })
+}
+
 /// The integer half of [`quantize_row`]'s `VCVT` loop for 4 elements: their
 /// truncated magnitudes (`$m0..$m3`, FPU registers) clamped, signed with the
 /// scaled values' sign bits (`$q0..$q3`), packed into one word and stored.
@@ -831,44 +884,6 @@ mod tests {
         quantize_row(src, inv_scale, dst)
     }
 
-    /// Values where int8 rounding can go wrong: zeros, ties and their
-    /// neighbours, the clamp's edges, huge and subnormal values, infinities
-    /// and NaNs with payloads.
-    const SPECIAL: [f32; 32] = [
-        0.0f32,
-        -0.0,
-        0.5,
-        -0.5,
-        0.499_999_97,
-        -0.499_999_97,
-        0.500_000_06,
-        -0.500_000_06,
-        126.5,
-        -126.5,
-        127.0,
-        -127.0,
-        127.499_99,
-        -127.499_99,
-        127.5,
-        -127.5,
-        128.0,
-        -128.0,
-        1e30,
-        -1e30,
-        f32::MAX,
-        f32::MIN,
-        f32::MIN_POSITIVE,
-        -f32::MIN_POSITIVE,
-        1e-45,
-        -1e-45,
-        f32::INFINITY,
-        f32::NEG_INFINITY,
-        f32::NAN,
-        -f32::NAN,
-        f32::from_bits(0x7fc0_0001),
-        f32::from_bits(0xff80_0001),
-    ];
-
     /// Every build of [`quantize_row`] this CPU runs (baseline, and inlined
     /// into AVX2 and AVX-512 functions) gives [`quantize_i8`]'s bytes: on
     /// special values (NaN, infinities, ties, huge, subnormal), a sweep of
@@ -878,16 +893,8 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn quantize_row_matches_quantize_i8_in_every_build() {
-        let mut values = SPECIAL.to_vec();
-        // Every tie k + 0.5 and its neighbours in the int8 range and past it.
-        for k in -140..140 {
-            let t = k as f32 + 0.5;
-            values.extend([
-                t,
-                f32::from_bits(t.to_bits() - 1),
-                f32::from_bits(t.to_bits() + 1),
-            ]);
-        }
+        let mut values = ROUNDING_SPECIALS.to_vec();
+        values.extend(rounding_ties());
         // A sweep of bit patterns across the whole f32 range.
         let mut bits = 0u32;
         while let Some(b) = bits.checked_add(65_537) {
@@ -1021,15 +1028,7 @@ mod tests {
                 v.round().clamp(-127.0, 127.0) as i8
             }
         };
-        let mut values = std::vec::Vec::new();
-        for k in -140..140 {
-            let t = k as f32 + 0.5;
-            values.extend([
-                t,
-                f32::from_bits(t.to_bits() - 1),
-                f32::from_bits(t.to_bits() + 1),
-            ]);
-        }
+        let mut values: std::vec::Vec<f32> = rounding_ties().collect();
         let mut bits = 0u32;
         while let Some(b) = bits.checked_add(9_973) {
             values.push(f32::from_bits(b));
@@ -1047,7 +1046,7 @@ mod tests {
 
     #[test]
     fn branch_free_quantize_matches() {
-        for v in SPECIAL {
+        for v in ROUNDING_SPECIALS {
             for inv in [1.0f32, 0.37, 3.0] {
                 assert_eq!(
                     quantize_i8_branch_free(v, inv),
