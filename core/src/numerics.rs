@@ -274,6 +274,25 @@ pub fn rounding_ties() -> impl Iterator<Item = f32> {
     })
 }
 
+/// The first step of both [`quantize_row`] loops: the next 8 inputs into
+/// s0-s7 (`VLDM`, `{s}` advanced) and multiplied by the inverse scale in s30.
+#[cfg(tfgrasp_arm_fpu)]
+macro_rules! scaled_eight {
+    () => {
+        concat!(
+            "vldmia {s}!, {{s0-s7}}\n",
+            "vmul.f32 s0, s0, s30\n",
+            "vmul.f32 s1, s1, s30\n",
+            "vmul.f32 s2, s2, s30\n",
+            "vmul.f32 s3, s3, s30\n",
+            "vmul.f32 s4, s4, s30\n",
+            "vmul.f32 s5, s5, s30\n",
+            "vmul.f32 s6, s6, s30\n",
+            "vmul.f32 s7, s7, s30\n",
+        )
+    };
+}
+
 /// The integer half of [`quantize_row`]'s `VCVT` loop for 4 elements: their
 /// truncated magnitudes (`$m0..$m3`, FPU registers) clamped, signed with the
 /// scaled values' sign bits (`$q0..$q3`), packed into one word and stored.
@@ -392,15 +411,7 @@ pub fn quantize_row(src: &[f32], inv_scale: f32, dst: &mut [i8]) {
             core::arch::asm!(
                 "vmov s30, {inv}",
                 "2:",
-                "vldmia {s}!, {{s0-s7}}",
-                "vmul.f32 s0, s0, s30",
-                "vmul.f32 s1, s1, s30",
-                "vmul.f32 s2, s2, s30",
-                "vmul.f32 s3, s3, s30",
-                "vmul.f32 s4, s4, s30",
-                "vmul.f32 s5, s5, s30",
-                "vmul.f32 s6, s6, s30",
-                "vmul.f32 s7, s7, s30",
+                scaled_eight!(),
                 "vcvta.s32.f32 s0, s0",
                 "vcvta.s32.f32 s1, s1",
                 "vcvta.s32.f32 s2, s2",
@@ -441,15 +452,7 @@ pub fn quantize_row(src: &[f32], inv_scale: f32, dst: &mut [i8]) {
                 "vmov s30, {inv}",
                 "vmov s31, {half}",
                 "2:",
-                "vldmia {s}!, {{s0-s7}}",
-                "vmul.f32 s0, s0, s30",
-                "vmul.f32 s1, s1, s30",
-                "vmul.f32 s2, s2, s30",
-                "vmul.f32 s3, s3, s30",
-                "vmul.f32 s4, s4, s30",
-                "vmul.f32 s5, s5, s30",
-                "vmul.f32 s6, s6, s30",
-                "vmul.f32 s7, s7, s30",
+                scaled_eight!(),
                 "vabs.f32 s8, s0",
                 "vabs.f32 s9, s1",
                 "vabs.f32 s10, s2",
