@@ -39,7 +39,9 @@ fn random_blob(cfg: &ModelConfig, precision: Precision) -> (Vec<u128>, usize) {
                         .map(|_| half::f16::from_f32(next() * scale))
                         .collect(),
                 ),
-                DType::I8 => Owned::I8((0..n).map(|_| (next() * 250.0) as i8).collect()),
+                DType::I8 | DType::I8Pairs => {
+                    Owned::I8((0..n).map(|_| (next() * 250.0) as i8).collect())
+                }
             };
             ([s.shape[0] as u32, s.shape[1] as u32], data)
         })

@@ -75,6 +75,12 @@ pub enum DType {
     F16,
     /// Signed 8-bit integer.
     I8,
+    /// Signed 8-bit integers of an int8 weight matrix in pairs along each
+    /// row, each pair `(w0, w1)` stored as the little-endian i16
+    /// `256 * w1 + w0` (see [`encode_pairs`]): the layout the Cortex-M DSP
+    /// kernel multiplies without unpacking the odd values. Rows have an even
+    /// length of at most [`PAIRS_MAX_COLS`].
+    I8Pairs,
 }
 
 impl DType {
@@ -83,9 +89,59 @@ impl DType {
         match self {
             Self::F32 => 4,
             Self::F16 => 2,
-            Self::I8 => 1,
+            Self::I8 | Self::I8Pairs => 1,
         }
     }
+}
+
+/// Longest row of a [`DType::I8Pairs`] matrix: the DSP kernel's sums of a
+/// paired row are 256 times its dot product, so a dot product of values in
+/// `[-127, 127]` must stay under `2^23` in magnitude (`520 * 127 * 127 <
+/// 2^23`).
+pub const PAIRS_MAX_COLS: usize = 520;
+
+/// Why [`encode_pairs`] could not encode a matrix.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum PairsError {
+    /// Rows are odd or longer than [`PAIRS_MAX_COLS`].
+    RowLength(usize),
+    /// A value is -128 (pairs hold `[-127, 127]`, as the quantiser writes).
+    OutOfRange,
+    /// The output's length differs from the input's.
+    Length,
+}
+
+impl core::fmt::Display for PairsError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            Self::RowLength(n) => write!(
+                f,
+                "rows of {n} values cannot be paired (even, at most {PAIRS_MAX_COLS})"
+            ),
+            Self::OutOfRange => f.write_str("a weight is -128; pairs hold -127..=127"),
+            Self::Length => f.write_str("output length differs from the input's"),
+        }
+    }
+}
+
+/// Writes an int8 matrix with rows of `cols` values as [`DType::I8Pairs`]
+/// bytes: each pair `(w0, w1)` as the little-endian i16 `256 * w1 + w0`.
+pub fn encode_pairs(values: &[i8], cols: usize, out: &mut [u8]) -> Result<(), PairsError> {
+    if !cols.is_multiple_of(2) || cols > PAIRS_MAX_COLS {
+        return Err(PairsError::RowLength(cols));
+    }
+    if out.len() != values.len() || !values.len().is_multiple_of(2) {
+        return Err(PairsError::Length);
+    }
+    for (pair, out) in values.chunks_exact(2).zip(out.chunks_exact_mut(2)) {
+        if pair.contains(&i8::MIN) {
+            return Err(PairsError::OutOfRange);
+        }
+        let lane = 256 * i16::from(pair[1]) + i16::from(pair[0]);
+        out.copy_from_slice(&lane.to_le_bytes());
+    }
+    Ok(())
 }
 
 /// The fixed part of the header (encoded as [`FORMAT_VERSION`] encodes it).
@@ -179,6 +235,14 @@ pub enum BlobError {
     /// The header records a PatchExpand layout byte this build does not know
     /// (see [`ExpandLayout`]).
     UnknownExpandLayout(u8),
+    /// A [`DType::I8Pairs`] matrix whose rows are odd or longer than
+    /// [`PAIRS_MAX_COLS`].
+    PairedRows {
+        /// The tensor.
+        name: TensorName,
+        /// Its row length.
+        cols: u32,
+    },
 }
 
 impl core::fmt::Display for BlobError {
@@ -228,6 +292,11 @@ impl core::fmt::Display for BlobError {
                 f,
                 "blob records PatchExpand layout {b}, which this build does not run \
                  (0 reference, 1 pixel shuffle)"
+            ),
+            Self::PairedRows { name, cols } => write!(
+                f,
+                "tensor {name} stores int8 pairs in rows of {cols}, which pairs cannot hold \
+                 (even, at most {PAIRS_MAX_COLS})"
             ),
         }
     }
@@ -405,6 +474,8 @@ pub enum TensorData<'t> {
     F16(&'t [half::f16]),
     /// i8 elements.
     I8(&'t [i8]),
+    /// An int8 matrix's bytes as [`encode_pairs`] writes them.
+    I8Pairs(&'t [u8]),
 }
 
 impl TensorData<'_> {
@@ -413,6 +484,7 @@ impl TensorData<'_> {
             Self::F32(_) => DType::F32,
             Self::F16(_) => DType::F16,
             Self::I8(_) => DType::I8,
+            Self::I8Pairs(_) => DType::I8Pairs,
         }
     }
 
@@ -421,6 +493,7 @@ impl TensorData<'_> {
             Self::F32(d) => bytemuck::cast_slice(d),
             Self::F16(d) => bytemuck::cast_slice(d),
             Self::I8(d) => bytemuck::cast_slice(d),
+            Self::I8Pairs(d) => d,
         }
     }
 }

@@ -335,6 +335,40 @@ fn dot_i8_block<const R: usize>(a: [&[i8]; R], w: &[i8]) -> [i32; R] {
     sums
 }
 
+/// The dot products of a [`DType::I8Pairs`](crate::blob::DType::I8Pairs)
+/// weight row `w` (pairs `(w0, w1)` as the i16 `L = 256 w1 + w0`) with the
+/// rows `a`, as the DSP kernel computes them: per pair and row, `L * a1 +
+/// w0 * (256 a0 - a1)` (the second factor an i16, wrapping), summed wrapping
+/// in i32, which is 256 times the dot product (exact while that stays under
+/// `2^23` in magnitude: rows of at most `PAIRS_MAX_COLS` values of
+/// `[-127, 127]`), shifted back.
+#[inline(always)]
+fn dot_pairs_block<const R: usize>(a: [&[i8]; R], w: &[i8]) -> [i32; R] {
+    let mut sums = [0i32; R];
+    for (j, pair) in w.chunks_exact(2).enumerate() {
+        let (w0, lane) = (
+            i32::from(pair[0]),
+            i32::from(i16::from_le_bytes([pair[0] as u8, pair[1] as u8])),
+        );
+        for (sum, row) in sums.iter_mut().zip(a) {
+            let (a0, a1) = (i32::from(row[2 * j]), i32::from(row[2 * j + 1]));
+            let low = i32::from((256 * a0 - a1) as i16);
+            *sum = sum.wrapping_add(lane * a1).wrapping_add(w0 * low);
+        }
+    }
+    sums.map(|s| s >> 8)
+}
+
+/// [`dot_pairs_block`] where `pairs`, else [`dot_i8_block`].
+#[inline(always)]
+fn dot_block<const R: usize>(a: [&[i8]; R], w: &[i8], pairs: bool) -> [i32; R] {
+    if pairs {
+        dot_pairs_block(a, w)
+    } else {
+        dot_i8_block(a, w)
+    }
+}
+
 #[inline(always)]
 fn gemm_i8_body(
     a: &[i8],
@@ -351,7 +385,11 @@ fn gemm_i8_body(
         let w_scale = w.scales[col];
         let mut i = 0;
         while i + ROW_BLOCK <= m {
-            let s = dot_i8_block([rows(i), rows(i + 1), rows(i + 2), rows(i + 3)], wr);
+            let s = dot_block(
+                [rows(i), rows(i + 1), rows(i + 2), rows(i + 3)],
+                wr,
+                w.pairs,
+            );
             for r in 0..ROW_BLOCK {
                 let scale = a_scales[i + r] * w_scale;
                 write(&mut out[(i + r) * n + col], s[r] as f32 * scale, accumulate);
@@ -359,7 +397,7 @@ fn gemm_i8_body(
             i += ROW_BLOCK;
         }
         while i < m {
-            let [s] = dot_i8_block([rows(i)], wr);
+            let [s] = dot_block([rows(i)], wr, w.pairs);
             write(
                 &mut out[i * n + col],
                 s as f32 * (a_scales[i] * w_scale),
@@ -725,6 +763,9 @@ mod x86 {
         acc: bool,
     ) {
         let (k, n) = (w.cols, w.rows);
+        if w.pairs {
+            return gemm_i8_body(a, s, m, w, out, acc);
+        }
         // Each panel the loop reads lies inside the packed groups (as in the
         // VNNI kernel's check).
         let panels_cover = |p: &Panels<'_>| {
@@ -777,7 +818,10 @@ mod x86 {
         let (rows, k) = (w.rows, w.cols);
         let block_rows = block_rows.clamp(1, rows.max(1));
         let needed = Panels::groups_for(rows, k, block_rows);
-        if k > MAX_K || out.len() < needed || (rows > 0 && w.data.len() < (rows - 1) * w.stride + k)
+        if w.pairs
+            || k > MAX_K
+            || out.len() < needed
+            || (rows > 0 && w.data.len() < (rows - 1) * w.stride + k)
         {
             return None;
         }
@@ -1328,7 +1372,8 @@ mod x86_vnni {
                     || ((n - 1) / PANEL * p.panel_groups + p.first_group + k.div_ceil(4)
                         <= p.groups.len()))
         };
-        let covered = k <= MAX_K
+        let covered = !w.pairs
+            && k <= MAX_K
             && a.len() >= m * k
             && out.len() >= m * n
             && s.len() >= m
@@ -1353,7 +1398,10 @@ mod x86_vnni {
         let (rows, k) = (w.rows, w.cols);
         let block_rows = block_rows.clamp(1, rows.max(1));
         let needed = Panels::groups_for(rows, k, block_rows);
-        if k > MAX_K || out.len() < needed || (rows > 0 && w.data.len() < (rows - 1) * w.stride + k)
+        if w.pairs
+            || k > MAX_K
+            || out.len() < needed
+            || (rows > 0 && w.data.len() < (rows - 1) * w.stride + k)
         {
             return None;
         }
@@ -1493,11 +1541,13 @@ mod arm_dsp {
             r
         }
 
-        /// The weight word of a quad: loaded (pointer r5) into lr, its even
-        /// lanes into r12, its odd lanes into lr; and the first 4 expanded
-        /// words (pointer r4) into r8..r11.
+        /// The weight word of a quad: loaded (pointer r5) into lr and the
+        /// first 4 expanded words (pointer r4) into r8..r11; then for `plain`
+        /// weights the word's even lanes into r12 and its odd lanes into lr,
+        /// for `pairs` (each i16 lane `256 w1 + w0`) its even bytes into r12,
+        /// the raw word staying in lr.
         macro_rules! weights {
-            () => {
+            (plain) => {
                 concat!(
                     "ldr lr, [r5], #4\n",
                     "ldm r4!, {{r8, r9, r10, r11}}\n",
@@ -1505,12 +1555,19 @@ mod arm_dsp {
                     "sxtb16 lr, lr, ror #8\n",
                 )
             };
+            (pairs) => {
+                concat!(
+                    "ldr lr, [r5], #4\n",
+                    "ldm r4!, {{r8, r9, r10, r11}}\n",
+                    "sxtb16 r12, lr\n",
+                )
+            };
         }
 
-        /// Two rows of a quad: the expanded words in r8..r11 (row `c0`'s even
-        /// and odd lanes, then row `c1`'s) times the weight's lanes into
-        /// sums `c0` and `c1`, with `SMUAD` starting them (`smuad`) or
-        /// `SMLAD` adding to them (`smlad`).
+        /// Two rows of a quad: the expanded words in r8..r11 (row `c0`'s
+        /// two words, then row `c1`'s) times r12 and lr into sums `c0` and
+        /// `c1`, with `SMUAD` starting them (`smuad`) or `SMLAD` adding to
+        /// them (`smlad`).
         macro_rules! rows {
             (smlad, $c0:literal, $c1:literal) => {
                 concat!(
@@ -1565,13 +1622,13 @@ mod arm_dsp {
             };
         }
 
-        /// One quad of a 4-row block (see [`dot4`]): sums r0..r3, 13
-        /// instructions; `smuad` for a weight row's first quad, so that the
-        /// sums need no zeroing.
+        /// One quad of a 4-row block (see [`dot4`]) of `plain` or `pairs`
+        /// weights: sums r0..r3, 13 or 12 instructions; `smuad` for a weight
+        /// row's first quad, so that the sums need no zeroing.
         macro_rules! quad4 {
-            ($op:ident) => {
+            ($op:ident, $w:ident) => {
                 concat!(
-                    weights!(),
+                    weights!($w),
                     rows!($op, "r0", "r1"),
                     next_words!(),
                     rows!($op, "r2", "r3"),
@@ -1580,11 +1637,11 @@ mod arm_dsp {
         }
 
         /// One quad of a 6-row block (see [`dot6`]): sums r0..r3, r6, r7,
-        /// 18 instructions.
+        /// 18 or 17 instructions.
         macro_rules! quad6 {
-            ($op:ident) => {
+            ($op:ident, $w:ident) => {
                 concat!(
-                    weights!(),
+                    weights!($w),
                     rows!($op, "r0", "r1"),
                     next_words!(),
                     rows!($op, "r2", "r3"),
@@ -1595,63 +1652,119 @@ mod arm_dsp {
         }
 
         /// Expands rows `p0` and `p0 + k` (bytes) for `quads` quads into
-        /// words `4 * q..4 * q + 4` of every `step / 4` at `out`: row 0's
-        /// even and odd lanes, then row 1's (see [`super::expand`]). Two
-        /// quads an iteration.
+        /// words `4 * q..4 * q + 4` of every `step / 4` at `out`: each row's
+        /// two words (see [`super::expand`]), for `PAIRS` weights or plain
+        /// ones. Two quads an iteration.
         ///
         /// # Safety
         /// `quads` is even and at least 2; the `4 * quads` bytes from `p0`
         /// and from `p0 + k` (any alignment) are readable, the words
         /// `step / 4 * q + 0..4` at `out` for every quad `q` writable.
         #[inline(always)]
-        pub unsafe fn expand2(p0: *const i8, k: usize, quads: usize, step: usize, out: *mut u32) {
-            // SAFETY: the caller guarantees the reads and writes; the loop
-            // ends (n falls by 2 from an even count >= 2). r0-r3 are
-            // declared clobbered; no stack use.
-            unsafe {
-                asm!(
-                    "2:",
-                    "ldr r0, [{p0}], #4",
-                    "ldr r2, [{p1}], #4",
-                    "sxtb16 r1, r0, ror #8",
-                    "sxtb16 r0, r0",
-                    "sxtb16 r3, r2, ror #8",
-                    "sxtb16 r2, r2",
-                    "stm {o}, {{r0, r1, r2, r3}}",
-                    "ldr r0, [{p0}], #4",
-                    "ldr r2, [{p1}], #4",
-                    "sxtb16 r1, r0, ror #8",
-                    "sxtb16 r0, r0",
-                    "sxtb16 r3, r2, ror #8",
-                    "sxtb16 r2, r2",
-                    "add {o}, {o}, {st}",
-                    "stm {o}, {{r0, r1, r2, r3}}",
-                    "add {o}, {o}, {st}",
-                    "subs {n}, {n}, #2",
-                    "bne 2b",
-                    p0 = inout(reg) p0 => _,
-                    p1 = inout(reg) p0.add(k) => _,
-                    o = inout(reg) out => _,
-                    n = inout(reg) quads => _,
-                    st = in(reg) step,
-                    out("r0") _,
-                    out("r1") _,
-                    out("r2") _,
-                    out("r3") _,
-                    options(nostack),
-                );
+        pub unsafe fn expand2<const PAIRS: bool>(
+            p0: *const i8,
+            k: usize,
+            quads: usize,
+            step: usize,
+            out: *mut u32,
+        ) {
+            // One row's word (loaded into $x) as plain words: its even lanes
+            // into $x, its odd lanes into $y.
+            macro_rules! plain {
+                ($x:literal, $y:literal) => {
+                    concat!(
+                        "sxtb16 ",
+                        $y,
+                        ", ",
+                        $x,
+                        ", ror #8\n",
+                        "sxtb16 ",
+                        $x,
+                        ", ",
+                        $x,
+                        "\n",
+                    )
+                };
+            }
+            // As pair words: the odd bytes a1, a3 into $y, the lanes
+            // 256 a0 - a1 and 256 a2 - a3 into $x.
+            macro_rules! pairs {
+                ($x:literal, $y:literal) => {
+                    concat!(
+                        "sxtb16 ",
+                        $y,
+                        ", ",
+                        $x,
+                        ", ror #8\n",
+                        "and ",
+                        $x,
+                        ", {mask}, ",
+                        $x,
+                        ", lsl #8\n",
+                        "ssub16 ",
+                        $x,
+                        ", ",
+                        $x,
+                        ", ",
+                        $y,
+                        "\n",
+                    )
+                };
+            }
+            macro_rules! body {
+                ($words:ident $(, $($operand:tt)+)?) => {
+                    // SAFETY: the caller guarantees the reads and writes; the
+                    // loop ends (n falls by 2 from an even count >= 2). r0-r3
+                    // are declared clobbered; no stack use.
+                    unsafe {
+                        asm!(
+                            "2:",
+                            "ldr r0, [{p0}], #4",
+                            "ldr r2, [{p1}], #4",
+                            $words!("r0", "r1"),
+                            $words!("r2", "r3"),
+                            "stm {o}, {{r0, r1, r2, r3}}",
+                            "ldr r0, [{p0}], #4",
+                            "ldr r2, [{p1}], #4",
+                            $words!("r0", "r1"),
+                            $words!("r2", "r3"),
+                            "add {o}, {o}, {st}",
+                            "stm {o}, {{r0, r1, r2, r3}}",
+                            "add {o}, {o}, {st}",
+                            "subs {n}, {n}, #2",
+                            "bne 2b",
+                            p0 = inout(reg) p0 => _,
+                            p1 = inout(reg) p0.add(k) => _,
+                            o = inout(reg) out => _,
+                            n = inout(reg) quads => _,
+                            st = in(reg) step,
+                            $($($operand)+,)?
+                            out("r0") _,
+                            out("r1") _,
+                            out("r2") _,
+                            out("r3") _,
+                            options(nostack),
+                        );
+                    }
+                };
+            }
+            if PAIRS {
+                body!(pairs, mask = in(reg) 0xFF00_FF00u32)
+            } else {
+                body!(plain)
             }
         }
 
         /// For each of `cols` weight rows (the first at `w`, the next
         /// `4 * quads + skip` bytes further), the dot products of its first
         /// `4 * quads` int8 values with the `R` (4 or 6) expanded rows at
-        /// `a`, into `sums` (`R` per weight row).
+        /// `a`, into `sums` (`R` per weight row); for `PAIRS` weights 256
+        /// times the dot products.
         ///
         /// # Safety
         /// As [`dot4`] and [`dot6`].
         #[inline(always)]
-        pub unsafe fn dot<const R: usize>(
+        pub unsafe fn dot<const R: usize, const PAIRS: bool>(
             a: *const u32,
             w: *const i8,
             quads: usize,
@@ -1661,10 +1774,11 @@ mod arm_dsp {
         ) {
             // SAFETY: the caller's guarantees, for the kernel of R rows.
             unsafe {
-                if R == super::WIDE {
-                    dot6(a, w, quads, skip, cols, sums.cast())
-                } else {
-                    dot4(a, w, quads, skip, cols, sums.cast())
+                match (R == super::WIDE, PAIRS) {
+                    (true, true) => dot6::<true>(a, w, quads, skip, cols, sums.cast()),
+                    (true, false) => dot6::<false>(a, w, quads, skip, cols, sums.cast()),
+                    (false, true) => dot4::<true>(a, w, quads, skip, cols, sums.cast()),
+                    (false, false) => dot4::<false>(a, w, quads, skip, cols, sums.cast()),
                 }
             }
         }
@@ -1673,14 +1787,14 @@ mod arm_dsp {
         /// ([`quad4`] with `smuad`), the other `quads - 1` (odd) run eight
         /// an iteration, the first iteration entered at its quad `8 -
         /// (quads - 1) % 8` (a computed jump: every instruction of a quad
-        /// has a 32-bit encoding, so a quad is 52 bytes).
+        /// has a 32-bit encoding, so a quad is 52 bytes, 48 for pairs).
         ///
         /// # Safety
         /// `quads` is even and at least 2, `cols >= 1`; `a` (`8 * quads`
         /// words) and the `cols` weight rows (any alignment) are readable,
         /// `sums` (`cols` entries) writable.
         #[inline(always)]
-        unsafe fn dot4(
+        unsafe fn dot4<const PAIRS: bool>(
             a: *const u32,
             w: *const i8,
             quads: usize,
@@ -1707,71 +1821,81 @@ mod arm_dsp {
             // and 2 below has a 16-bit encoding.
             // r0..r3 (the sums), r8..r11 (the rows), r12 and lr (the weight
             // word) are declared clobbered; r4 and r5 are the two pointers.
-            unsafe {
-                asm!(
-                    "push {{r6, r7}}",
-                    "sub sp, sp, #16",
-                    "add r6, r4, r0, lsl #5",
-                    "mov r7, r2",
-                    "add r12, r3, r0, lsl #2",
-                    "mla r12, r12, r1, r5",
-                    "str r12, [sp, #8]",
-                    "sub r0, r0, #1",
-                    "and r0, r0, #7",
-                    "rsb r0, r0, #8",
-                    "mov r12, #52",
-                    "mul r0, r0, r12",
-                    "adr r12, 1f",
-                    "add r0, r0, r12",
-                    "orr r0, r0, #1",
-                    "str r0, [sp, #12]",
-                    "str r4, [sp]",
-                    "str r3, [sp, #4]",
-                    "3:",
-                    quad4!(smuad),
-                    "ldr pc, [sp, #12]",
-                    "1:",
-                    quad4!(smlad),
-                    quad4!(smlad),
-                    quad4!(smlad),
-                    quad4!(smlad),
-                    quad4!(smlad),
-                    quad4!(smlad),
-                    quad4!(smlad),
-                    quad4!(smlad),
-                    "2:",
-                    "cmp r4, r6",
-                    "bne 1b",
-                    "stm r7!, {{r0, r1, r2, r3}}",
-                    "ldm sp, {{r4, r12, lr}}",
-                    "add r5, r5, r12",
-                    "cmp r5, lr",
-                    "bne 3b",
-                    "add sp, sp, #16",
-                    "pop {{r6, r7}}",
-                    inout("r4") a => _,
-                    inout("r5") w => _,
-                    out("r12") _,
-                    out("lr") _,
-                    inout("r0") quads => _,
-                    inout("r1") cols => _,
-                    inout("r2") sums => _,
-                    inout("r3") skip => _,
-                    out("r8") _,
-                    out("r9") _,
-                    out("r10") _,
-                    out("r11") _,
-                );
+            macro_rules! body {
+                ($w:ident, $quad_bytes:literal) => {
+                    // SAFETY: as above.
+                    unsafe {
+                        asm!(
+                            "push {{r6, r7}}",
+                            "sub sp, sp, #16",
+                            "add r6, r4, r0, lsl #5",
+                            "mov r7, r2",
+                            "add r12, r3, r0, lsl #2",
+                            "mla r12, r12, r1, r5",
+                            "str r12, [sp, #8]",
+                            "sub r0, r0, #1",
+                            "and r0, r0, #7",
+                            "rsb r0, r0, #8",
+                            concat!("mov r12, #", $quad_bytes),
+                            "mul r0, r0, r12",
+                            "adr r12, 1f",
+                            "add r0, r0, r12",
+                            "orr r0, r0, #1",
+                            "str r0, [sp, #12]",
+                            "str r4, [sp]",
+                            "str r3, [sp, #4]",
+                            "3:",
+                            quad4!(smuad, $w),
+                            "ldr pc, [sp, #12]",
+                            "1:",
+                            quad4!(smlad, $w),
+                            quad4!(smlad, $w),
+                            quad4!(smlad, $w),
+                            quad4!(smlad, $w),
+                            quad4!(smlad, $w),
+                            quad4!(smlad, $w),
+                            quad4!(smlad, $w),
+                            quad4!(smlad, $w),
+                            "2:",
+                            "cmp r4, r6",
+                            "bne 1b",
+                            "stm r7!, {{r0, r1, r2, r3}}",
+                            "ldm sp, {{r4, r12, lr}}",
+                            "add r5, r5, r12",
+                            "cmp r5, lr",
+                            "bne 3b",
+                            "add sp, sp, #16",
+                            "pop {{r6, r7}}",
+                            inout("r4") a => _,
+                            inout("r5") w => _,
+                            out("r12") _,
+                            out("lr") _,
+                            inout("r0") quads => _,
+                            inout("r1") cols => _,
+                            inout("r2") sums => _,
+                            inout("r3") skip => _,
+                            out("r8") _,
+                            out("r9") _,
+                            out("r10") _,
+                            out("r11") _,
+                        );
+                    }
+                };
+            }
+            if PAIRS {
+                body!(pairs, "48")
+            } else {
+                body!(plain, "52")
             }
         }
 
         /// [`dot`] for 6 rows, as [`dot4`] with [`quad6`] (sums r0..r3, r6,
-        /// r7; 72 bytes a quad).
+        /// r7; 72 bytes a quad, 68 for pairs).
         ///
         /// # Safety
         /// As [`dot4`], with `12 * quads` words at `a` and `sums` entries of 6.
         #[inline(always)]
-        unsafe fn dot6(
+        unsafe fn dot6<const PAIRS: bool>(
             a: *const u32,
             w: *const i8,
             quads: usize,
@@ -1790,70 +1914,81 @@ mod arm_dsp {
             //   in `dot4`), [sp+16] the end of the rows (a + 48 * quads),
             //   [sp+20] the next sums,
             // read into r8 and r9 (free between quads) for the end tests and
-            // the stores (the jump loads the entry into pc); it is popped before the end. The loops
-            // end as in `dot4`, the rows pointer advancing 48 bytes a quad.
+            // the stores (the jump loads the entry into pc); it is popped
+            // before the end. The loops end as in `dot4`, the rows pointer
+            // advancing 48 bytes a quad.
             // r0..r3 (sums), r8..r11 (the rows), r12 and lr (the weight
             // word) are declared clobbered; r4 and r5 are the two pointers.
-            unsafe {
-                asm!(
-                    "push {{r6, r7}}",
-                    "sub sp, sp, #24",
-                    "add r12, r0, r0, lsl #1",
-                    "add r12, r4, r12, lsl #4",
-                    "str r12, [sp, #16]",
-                    "str r2, [sp, #20]",
-                    "add r12, r3, r0, lsl #2",
-                    "mla r12, r12, r1, r5",
-                    "str r12, [sp, #8]",
-                    "sub r0, r0, #1",
-                    "and r0, r0, #7",
-                    "rsb r0, r0, #8",
-                    "mov r12, #72",
-                    "mul r0, r0, r12",
-                    "adr r12, 1f",
-                    "add r0, r0, r12",
-                    "orr r0, r0, #1",
-                    "str r0, [sp, #12]",
-                    "str r4, [sp]",
-                    "str r3, [sp, #4]",
-                    "3:",
-                    quad6!(smuad),
-                    "ldr pc, [sp, #12]",
-                    "1:",
-                    quad6!(smlad),
-                    quad6!(smlad),
-                    quad6!(smlad),
-                    quad6!(smlad),
-                    quad6!(smlad),
-                    quad6!(smlad),
-                    quad6!(smlad),
-                    quad6!(smlad),
-                    "2:",
-                    "ldr r8, [sp, #16]",
-                    "cmp r4, r8",
-                    "bne 1b",
-                    "ldr r8, [sp, #20]",
-                    "stm r8!, {{r0, r1, r2, r3, r6, r7}}",
-                    "str r8, [sp, #20]",
-                    "ldm sp, {{r4, r8, r9}}",
-                    "add r5, r5, r8",
-                    "cmp r5, r9",
-                    "bne 3b",
-                    "add sp, sp, #24",
-                    "pop {{r6, r7}}",
-                    inout("r4") a => _,
-                    inout("r5") w => _,
-                    out("r12") _,
-                    out("lr") _,
-                    inout("r0") quads => _,
-                    inout("r1") cols => _,
-                    inout("r2") sums => _,
-                    inout("r3") skip => _,
-                    out("r8") _,
-                    out("r9") _,
-                    out("r10") _,
-                    out("r11") _,
-                );
+            macro_rules! body {
+                ($w:ident, $quad_bytes:literal) => {
+                    // SAFETY: as above.
+                    unsafe {
+                        asm!(
+                            "push {{r6, r7}}",
+                            "sub sp, sp, #24",
+                            "add r12, r0, r0, lsl #1",
+                            "add r12, r4, r12, lsl #4",
+                            "str r12, [sp, #16]",
+                            "str r2, [sp, #20]",
+                            "add r12, r3, r0, lsl #2",
+                            "mla r12, r12, r1, r5",
+                            "str r12, [sp, #8]",
+                            "sub r0, r0, #1",
+                            "and r0, r0, #7",
+                            "rsb r0, r0, #8",
+                            concat!("mov r12, #", $quad_bytes),
+                            "mul r0, r0, r12",
+                            "adr r12, 1f",
+                            "add r0, r0, r12",
+                            "orr r0, r0, #1",
+                            "str r0, [sp, #12]",
+                            "str r4, [sp]",
+                            "str r3, [sp, #4]",
+                            "3:",
+                            quad6!(smuad, $w),
+                            "ldr pc, [sp, #12]",
+                            "1:",
+                            quad6!(smlad, $w),
+                            quad6!(smlad, $w),
+                            quad6!(smlad, $w),
+                            quad6!(smlad, $w),
+                            quad6!(smlad, $w),
+                            quad6!(smlad, $w),
+                            quad6!(smlad, $w),
+                            quad6!(smlad, $w),
+                            "2:",
+                            "ldr r8, [sp, #16]",
+                            "cmp r4, r8",
+                            "bne 1b",
+                            "ldr r8, [sp, #20]",
+                            "stm r8!, {{r0, r1, r2, r3, r6, r7}}",
+                            "str r8, [sp, #20]",
+                            "ldm sp, {{r4, r8, r9}}",
+                            "add r5, r5, r8",
+                            "cmp r5, r9",
+                            "bne 3b",
+                            "add sp, sp, #24",
+                            "pop {{r6, r7}}",
+                            inout("r4") a => _,
+                            inout("r5") w => _,
+                            out("r12") _,
+                            out("lr") _,
+                            inout("r0") quads => _,
+                            inout("r1") cols => _,
+                            inout("r2") sums => _,
+                            inout("r3") skip => _,
+                            out("r8") _,
+                            out("r9") _,
+                            out("r10") _,
+                            out("r11") _,
+                        );
+                    }
+                };
+            }
+            if PAIRS {
+                body!(pairs, "68")
+            } else {
+                body!(plain, "72")
             }
         }
     }
@@ -1887,14 +2022,21 @@ mod arm_dsp {
         ///
         /// # Safety
         /// As the assembly version.
-        pub unsafe fn expand2(p0: *const i8, k: usize, quads: usize, step: usize, out: *mut u32) {
+        pub unsafe fn expand2<const PAIRS: bool>(
+            p0: *const i8,
+            k: usize,
+            quads: usize,
+            step: usize,
+            out: *mut u32,
+        ) {
             for q in 0..quads {
                 for r in 0..2 {
                     // SAFETY: within the ranges the caller guarantees.
                     unsafe {
                         let x = u32::from_le(p0.add(r * k + 4 * q).cast::<u32>().read_unaligned());
-                        *out.add(step / 4 * q + 2 * r) = sxtb16(x);
-                        *out.add(step / 4 * q + 2 * r + 1) = sxtb16_ror8(x);
+                        let [first, second] = super::row_words::<PAIRS>(x);
+                        *out.add(step / 4 * q + 2 * r) = first;
+                        *out.add(step / 4 * q + 2 * r + 1) = second;
                     }
                 }
             }
@@ -1904,7 +2046,7 @@ mod arm_dsp {
         ///
         /// # Safety
         /// As the assembly version.
-        pub unsafe fn dot<const R: usize>(
+        pub unsafe fn dot<const R: usize, const PAIRS: bool>(
             a: *const u32,
             mut w: *const i8,
             quads: usize,
@@ -1924,7 +2066,11 @@ mod arm_dsp {
                     };
                     // SAFETY: as above (one past the row at most).
                     w = unsafe { w.add(4) };
-                    let (we, wo) = (sxtb16(x), sxtb16_ror8(x));
+                    let (we, wo) = if PAIRS {
+                        (sxtb16(x), x)
+                    } else {
+                        (sxtb16(x), sxtb16_ror8(x))
+                    };
                     for (r, c) in c.iter_mut().enumerate() {
                         *c = smlad(g[2 * r + 1], wo, smlad(g[2 * r], we, *c));
                     }
@@ -1942,11 +2088,32 @@ mod arm_dsp {
     pub(super) use insn::smlad;
     pub(super) use insn::{sxtb16, sxtb16_ror8};
 
+    /// The two expanded words of one row's quad `x` (`a0..a3`, bytes of a
+    /// little-endian word), as the weights' words of [`insn::dot`] take
+    /// them: for plain weights the even lanes `(a0, a2)` and the odd lanes
+    /// `(a1, a3)`; for pairs (`256 w1 + w0` and `w0`, each lane) the lanes
+    /// `256 a0 - a1` and `256 a2 - a3` (wrapping i16, as `SSUB16`), then
+    /// `(a1, a3)`, so that `(256 a0 - a1) w0 + a1 (256 w1 + w0)` is 256
+    /// times `a0 w0 + a1 w1`.
+    #[inline(always)]
+    fn row_words<const PAIRS: bool>(x: u32) -> [u32; 2] {
+        let odd = sxtb16_ror8(x);
+        if !PAIRS {
+            return [sxtb16(x), odd];
+        }
+        let high = (x << 8) & 0xFF00_FF00;
+        let lane = |shift: u32| {
+            u32::from(((high >> shift) as u16).wrapping_sub((odd >> shift) as u16)) << shift
+        };
+        [lane(0) | lane(16), odd]
+    }
+
     /// Writes the expanded, interleaved form of `rows` rows of `a` (each `k`
     /// long; the missing ones of an `R`-row block as zeros) for `quads`
-    /// quads: every word of `scratch[..quads * 2 * R]`.
+    /// quads, as [`row_words`] for `PAIRS` weights or plain ones: every
+    /// word of `scratch[..quads * 2 * R]`.
     #[inline(never)]
-    fn expand<const R: usize>(
+    fn expand<const R: usize, const PAIRS: bool>(
         a: &[i8],
         k: usize,
         rows: usize,
@@ -1966,7 +2133,7 @@ mod arm_dsp {
                 // (checked above), and the scratch holds 2 * R * quads words
                 // from word 4 * pair's block (words 4 * pair + 2 * R * q + 0..4).
                 unsafe {
-                    insn::expand2(
+                    insn::expand2::<PAIRS>(
                         a.as_ptr().add(2 * pair * k),
                         k,
                         quads,
@@ -1984,25 +2151,26 @@ mod arm_dsp {
                 &[]
             };
             for q in 0..quads {
-                let (even, odd) = match row.get(4 * q..4 * q + 4) {
-                    Some(b) => {
-                        let x =
-                            u32::from_le_bytes([b[0] as u8, b[1] as u8, b[2] as u8, b[3] as u8]);
-                        (sxtb16(x), sxtb16_ror8(x))
-                    }
-                    None => (0, 0),
+                let [first, second] = match row.get(4 * q..4 * q + 4) {
+                    Some(b) => row_words::<PAIRS>(u32::from_le_bytes([
+                        b[0] as u8, b[1] as u8, b[2] as u8, b[3] as u8,
+                    ])),
+                    None => [0, 0],
                 };
-                scratch[q * 2 * R + 2 * r] = MaybeUninit::new(even);
-                scratch[q * 2 * R + 2 * r + 1] = MaybeUninit::new(odd);
+                scratch[q * 2 * R + 2 * r] = MaybeUninit::new(first);
+                scratch[q * 2 * R + 2 * r + 1] = MaybeUninit::new(second);
             }
         }
     }
 
     /// The f32 epilogue of a block of `R` (4 or 6) rows: `out[r * n + j]
-    /// (+)= sums[j][r] as f32 * (sr[r] * ws[j])` for the `sums.len()` columns
-    /// `j` (the portable kernel's operations; on a hard-float target as
-    /// assembly, [`columns4`] or [`columns6`], two columns an iteration; an
-    /// odd last column as the portable loop). Not inlined (flash).
+    /// (+)= dot as f32 * (sr[r] * ws[j])` for the `sums.len()` columns `j`,
+    /// where `dot` is `sums[j][r]`, or for `paired` sums (256 times the dot
+    /// products) `sums[j][r] >> 8` (the portable kernel's operations; on a
+    /// hard-float target as assembly, [`columns4`] or [`columns6`], two
+    /// columns an iteration, paired sums converted as fixed point with 8
+    /// fraction bits, the same value; an odd last column as the portable
+    /// loop). Not inlined (flash).
     #[inline(never)]
     fn epilogue<const R: usize>(
         sums: &[[i32; R]],
@@ -2011,6 +2179,7 @@ mod arm_dsp {
         out: &mut [f32],
         n: usize,
         acc: bool,
+        paired: bool,
     ) {
         const { assert!(R == ROWS || R == WIDE) };
         let cols = sums.len().min(ws.len());
@@ -2029,9 +2198,9 @@ mod arm_dsp {
             // writable (checked above); sr is R floats.
             unsafe {
                 if R == WIDE {
-                    columns6(d, w, s, o, n, cols / 2, acc)
+                    columns6(d, w, s, o, n, cols / 2, acc, paired)
                 } else {
-                    columns4(d, w, s, o, n, cols / 2, acc)
+                    columns4(d, w, s, o, n, cols / 2, acc, paired)
                 }
             }
             done = cols & !1;
@@ -2043,6 +2212,7 @@ mod arm_dsp {
             &mut out[done..],
             n,
             acc,
+            paired,
         );
     }
 
@@ -2056,6 +2226,7 @@ mod arm_dsp {
     /// at `sr` readable, `2 * pairs` floats at `o + r * n` for `r < 4`
     /// writable (and readable where `acc`).
     #[cfg(tfgrasp_arm_fpu)]
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     unsafe fn columns4(
         d: *const i32,
@@ -2065,9 +2236,10 @@ mod arm_dsp {
         n: usize,
         pairs: usize,
         acc: bool,
+        paired: bool,
     ) {
         macro_rules! columns {
-            ($($acc:literal)?) => {
+            ($cvt:literal $(, $acc:expr)?) => {
                 // SAFETY: the caller guarantees the reads and writes.
                 // d0-d13 are declared clobbered; no stack use.
                 unsafe {
@@ -2076,14 +2248,14 @@ mod arm_dsp {
                         "2:",
                         "vldmia {d}!, {{s0-s7}}",
                         "vldmia {w}!, {{s8-s9}}",
-                        "vcvt.f32.s32 s0, s0",
-                        "vcvt.f32.s32 s1, s1",
-                        "vcvt.f32.s32 s2, s2",
-                        "vcvt.f32.s32 s3, s3",
-                        "vcvt.f32.s32 s4, s4",
-                        "vcvt.f32.s32 s5, s5",
-                        "vcvt.f32.s32 s6, s6",
-                        "vcvt.f32.s32 s7, s7",
+                        concat!("vcvt.f32.s32 s0, s0", $cvt),
+                        concat!("vcvt.f32.s32 s1, s1", $cvt),
+                        concat!("vcvt.f32.s32 s2, s2", $cvt),
+                        concat!("vcvt.f32.s32 s3, s3", $cvt),
+                        concat!("vcvt.f32.s32 s4, s4", $cvt),
+                        concat!("vcvt.f32.s32 s5, s5", $cvt),
+                        concat!("vcvt.f32.s32 s6, s6", $cvt),
+                        concat!("vcvt.f32.s32 s7, s7", $cvt),
                         "vmul.f32 s10, s16, s8",
                         "vmul.f32 s11, s16, s9",
                         "vmul.f32 s12, s17, s8",
@@ -2124,12 +2296,16 @@ mod arm_dsp {
                 }
             };
         }
-        if acc {
-            columns!(
+        macro_rules! accumulate {
+            () => {
                 "vldm {o0}, {{s0-s1}}\nvldm {o1}, {{s2-s3}}\nvldm {o2}, {{s4-s5}}\nvldm {o3}, {{s6-s7}}\nvadd.f32 s20, s0, s20\nvadd.f32 s21, s1, s21\nvadd.f32 s22, s2, s22\nvadd.f32 s23, s3, s23\nvadd.f32 s24, s4, s24\nvadd.f32 s25, s5, s25\nvadd.f32 s26, s6, s26\nvadd.f32 s27, s7, s27"
-            );
-        } else {
-            columns!();
+            };
+        }
+        match (acc, paired) {
+            (true, false) => columns!("", accumulate!()),
+            (false, false) => columns!(""),
+            (true, true) => columns!(", #8", accumulate!()),
+            (false, true) => columns!(", #8"),
         }
     }
 
@@ -2140,6 +2316,7 @@ mod arm_dsp {
     /// # Safety
     /// As [`columns4`] with 6 rows: `12 * pairs` i32 at `d`, 6 floats at `sr`.
     #[cfg(tfgrasp_arm_fpu)]
+    #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     unsafe fn columns6(
         d: *const i32,
@@ -2149,6 +2326,7 @@ mod arm_dsp {
         n: usize,
         pairs: usize,
         acc: bool,
+        paired: bool,
     ) {
         // Row r of a column pair: its two products `sum * (sr[r] * ws[j])`
         // (row scale in $sr, sums in $s0 and $s1, the scale products in s14
@@ -2174,7 +2352,7 @@ mod arm_dsp {
             };
         }
         macro_rules! columns {
-            ($($acc:ident)?) => {
+            ($cvt:literal $(, $acc:ident)?) => {
                 // SAFETY: the caller guarantees the reads and writes.
                 // d0-d15 are declared clobbered; no stack use.
                 unsafe {
@@ -2183,18 +2361,18 @@ mod arm_dsp {
                         "2:",
                         "vldmia {d}!, {{s0-s11}}",
                         "vldmia {w}!, {{s12-s13}}",
-                        "vcvt.f32.s32 s0, s0",
-                        "vcvt.f32.s32 s1, s1",
-                        "vcvt.f32.s32 s2, s2",
-                        "vcvt.f32.s32 s3, s3",
-                        "vcvt.f32.s32 s4, s4",
-                        "vcvt.f32.s32 s5, s5",
-                        "vcvt.f32.s32 s6, s6",
-                        "vcvt.f32.s32 s7, s7",
-                        "vcvt.f32.s32 s8, s8",
-                        "vcvt.f32.s32 s9, s9",
-                        "vcvt.f32.s32 s10, s10",
-                        "vcvt.f32.s32 s11, s11",
+                        concat!("vcvt.f32.s32 s0, s0", $cvt),
+                        concat!("vcvt.f32.s32 s1, s1", $cvt),
+                        concat!("vcvt.f32.s32 s2, s2", $cvt),
+                        concat!("vcvt.f32.s32 s3, s3", $cvt),
+                        concat!("vcvt.f32.s32 s4, s4", $cvt),
+                        concat!("vcvt.f32.s32 s5, s5", $cvt),
+                        concat!("vcvt.f32.s32 s6, s6", $cvt),
+                        concat!("vcvt.f32.s32 s7, s7", $cvt),
+                        concat!("vcvt.f32.s32 s8, s8", $cvt),
+                        concat!("vcvt.f32.s32 s9, s9", $cvt),
+                        concat!("vcvt.f32.s32 s10, s10", $cvt),
+                        concat!("vcvt.f32.s32 s11, s11", $cvt),
                         row!("s16", "s0", "s6", "s22", "s23", "o0" $(, $acc)?),
                         row!("s17", "s1", "s7", "s24", "s25", "o1" $(, $acc)?),
                         row!("s18", "s2", "s8", "s26", "s27", "o2" $(, $acc)?),
@@ -2222,15 +2400,16 @@ mod arm_dsp {
                 }
             };
         }
-        if acc {
-            columns!(acc);
-        } else {
-            columns!();
+        match (acc, paired) {
+            (true, false) => columns!("", acc),
+            (false, false) => columns!(""),
+            (true, true) => columns!(", #8", acc),
+            (false, true) => columns!(", #8"),
         }
     }
 
-    /// The portable epilogue of the first `sr.len()` rows of a block:
-    /// `out[r * n + j] (+)= sums[j][r] as f32 * (sr[r] * ws[j])`.
+    /// The portable epilogue of the first `sr.len()` rows of a block, as
+    /// [`epilogue`]: `out[r * n + j] (+)= dot as f32 * (sr[r] * ws[j])`.
     fn epilogue_rows<const R: usize>(
         sums: &[[i32; R]],
         ws: &[f32],
@@ -2238,11 +2417,13 @@ mod arm_dsp {
         out: &mut [f32],
         n: usize,
         acc: bool,
+        paired: bool,
     ) {
+        let shift = if paired { 8 } else { 0 };
         for (r, sr) in sr.iter().enumerate() {
             let o = &mut out[r * n..][..sums.len()];
             for ((o, d), ws) in o.iter_mut().zip(sums).zip(ws) {
-                write(o, d[r] as f32 * (sr * ws), acc);
+                write(o, (d[r] >> shift) as f32 * (sr * ws), acc);
             }
         }
     }
@@ -2307,11 +2488,15 @@ mod arm_dsp {
         scratch: &mut [MaybeUninit<u32>; SCRATCH],
         sums: &mut [MaybeUninit<i32>; WIDE * COLS],
     ) {
-        let (k, n) = (w.cols, w.rows);
+        let (k, n, paired) = (w.cols, w.rows, w.pairs);
         let quads = k / 4;
         let scratch = &mut scratch[..quads * 2 * R];
         let sums = &mut sums.as_chunks_mut::<R>().0[..COLS];
-        expand::<R>(&a[i * k..(i + rows) * k], k, rows, quads, scratch);
+        if paired {
+            expand::<R, true>(&a[i * k..(i + rows) * k], k, rows, quads, scratch);
+        } else {
+            expand::<R, false>(&a[i * k..(i + rows) * k], k, rows, quads, scratch);
+        }
         let mut col = 0;
         while col < n {
             let cols = COLS.min(n - col);
@@ -2321,14 +2506,17 @@ mod arm_dsp {
             // `w.data` (checked by the caller), and `sums` has COLS >= cols
             // entries of R.
             unsafe {
-                insn::dot::<R>(
+                let (a, w, skip, sums) = (
                     scratch.as_ptr().cast::<u32>(),
                     w.data.as_ptr().add(col * w.stride),
-                    quads,
                     w.stride - k,
-                    cols,
                     sums.as_mut_ptr().cast::<[i32; R]>(),
-                )
+                );
+                if paired {
+                    insn::dot::<R, true>(a, w, quads, skip, cols, sums)
+                } else {
+                    insn::dot::<R, false>(a, w, quads, skip, cols, sums)
+                }
             };
             let scales = &w.scales[col..col + cols];
             // SAFETY: `insn::dot` wrote the first `cols` entries of `sums`
@@ -2338,9 +2526,9 @@ mod arm_dsp {
             let out = &mut out[i * n + col..];
             if rows == R {
                 let sr = core::array::from_fn(|r| s[i + r]);
-                epilogue::<R>(sums, scales, sr, out, n, acc);
+                epilogue::<R>(sums, scales, sr, out, n, acc, paired);
             } else {
-                epilogue_rows(sums, scales, &s[i..i + rows], out, n, acc);
+                epilogue_rows(sums, scales, &s[i..i + rows], out, n, acc, paired);
             }
             col += cols;
         }
@@ -2851,6 +3039,7 @@ mod tests {
                 data: &w,
                 scales: &ws,
                 panels: None,
+                pairs: false,
             };
             let mat = full.column_block(5, stride);
             let mut reference = std::vec![0.0f32; m * n];
@@ -2909,6 +3098,7 @@ mod tests {
                 data: &w,
                 scales: &[],
                 panels: None,
+                pairs: false,
             };
             let mut first: Option<std::vec::Vec<PanelGroup>> = None;
             for packer in &packers {
@@ -2951,6 +3141,7 @@ mod tests {
                 data: &w,
                 scales: &ws,
                 panels: None,
+                pairs: false,
             };
             let mut store = std::vec![PanelGroup::ZERO; Panels::groups_for(rows, cols, block)];
             let short = store.len() - 1;
@@ -3088,6 +3279,7 @@ mod tests {
                 data: &w,
                 scales: &ws,
                 panels: None,
+                pairs: false,
             };
             // The same shape as the right-hand column block of a wider matrix.
             let wide: std::vec::Vec<i8> = w
@@ -3105,6 +3297,7 @@ mod tests {
                 data: &wide,
                 scales: &ws,
                 panels: None,
+                pairs: false,
             };
             for mat in [mat, wide.column_block(8, k + 8)] {
                 let mut reference = std::vec![0.0f32; m * n];
@@ -3115,6 +3308,77 @@ mod tests {
                 gemm_i8_body(&a, &s, m, &mat, &mut reference, true);
                 arm_dsp::gemm_i8(&a, &s, m, &mat, &mut out, true);
                 assert_eq!(out, reference, "accumulate m={m} n={n} k={k}");
+            }
+        }
+    }
+
+    #[test]
+    fn paired_weights_give_the_plain_bits_in_every_kernel() {
+        // The DSP kernel's shapes (every remainder of its row blocks, every
+        // entry into its 8-quad loop, its 6-row scratch) and the portable
+        // fallback's (k not a multiple of 8), up to the longest paired row,
+        // whose dot products reach 520 * 127 * 127, just under 2^23.
+        let mut shapes = std::vec![
+            (9, 5, 192),
+            (13, 2, 520),
+            (6, 3, 510),
+            (5, 3, 66),
+            (49, 24, 24)
+        ];
+        shapes.extend((1..=13).map(|m| (m, 3, 40)));
+        shapes.extend((8..=64).step_by(8).flat_map(|k| [(6, 2, k), (4, 2, k)]));
+        for (m, n, k) in SHAPES.into_iter().chain(shapes) {
+            if k % 2 != 0 || k > crate::blob::PAIRS_MAX_COLS {
+                continue;
+            }
+            let mut a: std::vec::Vec<i8> = values(m * k, 21).map(|v| (v * 127.0) as i8).collect();
+            let mut w: std::vec::Vec<i8> = values(n * k, 22).map(|v| (v * 127.0) as i8).collect();
+            // The extremes: the largest dot product (row 0 of both) and the
+            // lanes 256 a0 - a1 at their ends.
+            a[..k].fill(127);
+            w[..k].fill(127);
+            if m > 1 {
+                for (j, v) in a[k..2 * k].iter_mut().enumerate() {
+                    *v = if j % 2 == 0 { -127 } else { 127 };
+                }
+            }
+            let mut paired = std::vec![0u8; w.len()];
+            crate::blob::encode_pairs(&w, k, &mut paired).unwrap();
+            let paired: &[i8] = bytemuck::cast_slice(&paired);
+            let ws: std::vec::Vec<f32> = values(n, 23).map(|v| v.abs() + 0.01).collect();
+            let s: std::vec::Vec<f32> = values(m, 24).map(|v| v.abs() + 0.01).collect();
+            let plain = Matrix {
+                rows: n,
+                cols: k,
+                stride: k,
+                data: &w,
+                scales: &ws,
+                panels: None,
+                pairs: false,
+            };
+            let pairs = Matrix {
+                data: paired,
+                pairs: true,
+                ..plain
+            };
+            for acc in [false, true] {
+                let mut reference = std::vec![0.5f32; m * n];
+                gemm_i8_body(&a, &s, m, &plain, &mut reference, acc);
+                let mut out = std::vec![0.5f32; m * n];
+                gemm_i8_body(&a, &s, m, &pairs, &mut out, acc);
+                assert_eq!(out, reference, "portable m={m} n={n} k={k} acc={acc}");
+                out.fill(0.5);
+                arm_dsp::gemm_i8(&a, &s, m, &pairs, &mut out, acc);
+                assert_eq!(out, reference, "DSP m={m} n={n} k={k} acc={acc}");
+                for kernels in kernel_sets() {
+                    out.fill(0.5);
+                    (kernels.i8)(&a, &s, m, &pairs, &mut out, acc);
+                    assert_eq!(out, reference, "{kernels:?} m={m} n={n} k={k} acc={acc}");
+                }
+            }
+            for pack in kernel_sets().filter_map(|k| k.packs_i8) {
+                let mut store = std::vec![PanelGroup([0; 64]); Panels::groups_for(n, k, n)];
+                assert!(pack(&pairs, n, &mut store).is_none(), "paired rows packed");
             }
         }
     }
@@ -3132,6 +3396,7 @@ mod tests {
                 data: &w,
                 scales: &[],
                 panels: None,
+                pairs: false,
             };
             let math = Matrix {
                 rows: n,
@@ -3140,6 +3405,7 @@ mod tests {
                 data: &wh,
                 scales: &[],
                 panels: None,
+                pairs: false,
             };
             let mut exact = std::vec![0.0f64; m * n];
             for i in 0..m {
@@ -3202,6 +3468,7 @@ mod tests {
             data: &w,
             scales: &[],
             panels: None,
+            pairs: false,
         };
         let block = full.column_block(24, 40);
         for kernels in kernel_sets() {

@@ -8,7 +8,7 @@
 
 use core::fmt;
 
-use crate::blob::{BlobError, DType, EntryError, Precision, TensorReader};
+use crate::blob::{BlobError, DType, EntryError, Precision, TensorReader, PAIRS_MAX_COLS};
 use crate::config::{ModelConfig, BLOCKS_PER_STAGE, HEADS, MLP_RATIO, PATCH_SIZE, STAGES, WINDOW};
 use crate::kernels::{Kernels, Panels};
 use crate::points::Stage;
@@ -46,7 +46,10 @@ impl WeightElem for i8 {
 /// as PyTorch's `Linear.weight` (`out_features x in_features`).
 ///
 /// `stride` is the distance between rows (equal to `cols` unless this is a
-/// column block of a wider matrix). For int8, `scales[r]` dequantises row `r`.
+/// column block of a wider matrix). For int8, `scales[r]` dequantises row `r`,
+/// and `pairs` says whether the bytes hold the values themselves or
+/// [`DType::I8Pairs`] (a column block of a paired matrix starts at an even
+/// column).
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Matrix<'a, W> {
     /// Output features.
@@ -63,6 +66,8 @@ pub struct Matrix<'a, W> {
     /// packed panels (made from this matrix by [`Kernels::packs_i8`]), if they
     /// have been; `None` otherwise.
     pub panels: Option<Panels<'a>>,
+    /// The int8 bytes are [`DType::I8Pairs`] (false for float matrices).
+    pub pairs: bool,
 }
 
 impl<'a, W> Matrix<'a, W> {
@@ -76,6 +81,7 @@ impl<'a, W> Matrix<'a, W> {
             data,
             scales: self.scales.get(lo..hi).unwrap_or(&[]),
             panels: self.panels.and_then(|p| p.row_block(lo, hi)),
+            pairs: self.pairs,
         }
     }
 
@@ -88,6 +94,7 @@ impl<'a, W> Matrix<'a, W> {
             data: self.data.get(lo..).unwrap_or(&[]),
             scales: self.scales,
             panels: self.panels.and_then(|p| p.column_block(lo)),
+            pairs: self.pairs,
         }
     }
 
@@ -554,19 +561,23 @@ impl<'a> BlobSource<'a> {
         self.reader.remaining()
     }
 
+    /// The next tensor, checked against `name`, `[rows, cols]` and `T`
+    /// (int8 as [`DType::I8`] or [`DType::I8Pairs`]), and whether it is
+    /// paired.
     fn next<T: WeightElem>(
         &mut self,
         name: TensorName,
         rows: usize,
         cols: usize,
-    ) -> Result<&'a [T], BlobError> {
+    ) -> Result<(&'a [T], bool), BlobError> {
         let (entry, bytes) = match self.reader.next_tensor() {
             Some(Ok(tensor)) => tensor,
             Some(Err(EntryError::Malformed)) => return Err(BlobError::MalformedHeader),
             Some(Err(EntryError::OutOfBounds)) => return Err(BlobError::TensorBounds(name)),
             None => return Err(BlobError::MissingTensor(name)),
         };
-        if entry.dtype != T::DTYPE {
+        let pairs = T::DTYPE == DType::I8 && entry.dtype == DType::I8Pairs;
+        if entry.dtype != T::DTYPE && !pairs {
             return Err(BlobError::TensorDType {
                 name,
                 expected: T::DTYPE,
@@ -581,12 +592,18 @@ impl<'a> BlobSource<'a> {
                 found: entry.shape,
             });
         }
+        if pairs && (!cols.is_multiple_of(2) || cols > PAIRS_MAX_COLS) {
+            return Err(BlobError::PairedRows {
+                name,
+                cols: entry.shape[1],
+            });
+        }
         let data: &'a [T] =
             bytemuck::try_cast_slice(bytes).map_err(|_| BlobError::MisalignedBlob)?;
         if !data.iter().all(|v| v.is_finite()) {
             return Err(BlobError::NonFiniteWeight(name));
         }
-        Ok(data)
+        Ok((data, pairs))
     }
 }
 
@@ -597,14 +614,14 @@ impl<'a, W: WeightElem> TensorSource<'a, W> for BlobSource<'a> {
         rows: usize,
         cols: usize,
     ) -> Result<Matrix<'a, W>, BlobError> {
-        let data = self.next::<W>(weight(module), rows, cols)?;
+        let (data, pairs) = self.next::<W>(weight(module), rows, cols)?;
         let scales = match self.precision {
             Precision::Int8 => {
                 let name = TensorName {
                     module,
                     param: Param::Scales,
                 };
-                let scales = self.next::<f32>(name, rows, 1)?;
+                let (scales, _) = self.next::<f32>(name, rows, 1)?;
                 if !scales.iter().all(|s| *s > 0.0) {
                     return Err(BlobError::NonFiniteWeight(name));
                 }
@@ -619,11 +636,12 @@ impl<'a, W: WeightElem> TensorSource<'a, W> for BlobSource<'a> {
             data,
             scales,
             panels: None,
+            pairs,
         })
     }
 
     fn vector(&mut self, name: TensorName, len: usize) -> Result<&'a [f32], BlobError> {
-        self.next::<f32>(name, len, 1)
+        Ok(self.next::<f32>(name, len, 1)?.0)
     }
 }
 

@@ -13,8 +13,8 @@
 use std::path::PathBuf;
 
 use tfgrasp_core::blob::{
-    encoded_len, write_blob, BlobError, DType, Header, Precision, TensorData, TensorEntry,
-    BASE_ALIGN, DATA_ALIGN, FORMAT_VERSION, FORMAT_VERSION_1, MAGIC, MAX_HEADER_LEN,
+    encode_pairs, encoded_len, write_blob, BlobError, DType, Header, Precision, TensorData,
+    TensorEntry, BASE_ALIGN, DATA_ALIGN, FORMAT_VERSION, FORMAT_VERSION_1, MAGIC, MAX_HEADER_LEN,
 };
 use tfgrasp_core::config::{ConfigError, ModelConfig, MAP_PIXELS};
 use tfgrasp_core::kernels::{Kernels, PanelGroup};
@@ -134,6 +134,7 @@ impl Parts {
                 DType::I8 => (0..n)
                     .map(|_| (values.next() * 250.0) as i8 as u8)
                     .collect(),
+                DType::I8Pairs => unreachable!("the tensor list names no pairs"),
             };
             parts.push(
                 spec.name,
@@ -262,6 +263,7 @@ fn write_with_crate(parts: &Parts) -> AlignedBytes {
                 DType::F32 => TensorData::F32(bytemuck::cast_slice(bytes)),
                 DType::F16 => TensorData::F16(bytemuck::cast_slice(bytes)),
                 DType::I8 => TensorData::I8(bytemuck::cast_slice(bytes)),
+                DType::I8Pairs => TensorData::I8Pairs(bytes),
             };
             (e.shape, data)
         })
@@ -1174,4 +1176,58 @@ fn committed_fuzz_seeds() {
             );
         }
     }
+}
+
+/// An int8 blob whose matrices are stored as pairs (`blob::encode_pairs`, the
+/// firmware's layout) runs exactly as the same values stored plainly; pairs
+/// where the precision is float, or in rows too long for them, are refused.
+#[test]
+fn paired_int8_matrices_run_as_plain_ones_and_are_checked() {
+    let mut plain = Parts::new(TINY, Precision::Int8);
+    let mut paired = plain.clone();
+    for i in 0..plain.entries.len() {
+        if plain.entries[i].dtype != DType::I8 {
+            continue;
+        }
+        // Pairs hold -127..=127, as the quantiser writes.
+        for b in plain.tensor_bytes_mut(i) {
+            *b = (*b as i8).max(-127) as u8;
+        }
+        let values: Vec<i8> = plain.tensor_bytes_mut(i).iter().map(|b| *b as i8).collect();
+        let cols = plain.entries[i].shape[1] as usize;
+        encode_pairs(&values, cols, paired.tensor_bytes_mut(i)).unwrap();
+        paired.entries[i].dtype = DType::I8Pairs;
+    }
+    let (a, b) = (plain.encode(), paired.encode());
+    assert_ne!(a.bytes(), b.bytes());
+    let (pa, pb) = (planes(&load(&a).unwrap()), planes(&load(&b).unwrap()));
+    assert!(pa.iter().zip(&pb).all(|(x, y)| x.to_bits() == y.to_bits()));
+
+    let mut float = Parts::new(TINY, Precision::F32);
+    let k = float.index(qkv0());
+    float.entries[k].dtype = DType::I8Pairs;
+    float.entries[k].len /= 4;
+    assert_eq!(
+        load_err(&float),
+        BlobError::TensorDType {
+            name: qkv0(),
+            expected: DType::F32,
+            found: DType::I8Pairs
+        }
+    );
+
+    // Embed 48's deepest MLP reduces over 1536 values: more than pairs hold.
+    let mut wide = Parts::new(ModelConfig::new(1, 48), Precision::Int8);
+    let fc2 = block(3, 0, BlockPart::Fc2, Param::Weight);
+    let k = wide.index(fc2);
+    wide.entries[k].dtype = DType::I8Pairs;
+    let err = load_err(&wide);
+    assert_eq!(
+        err,
+        BlobError::PairedRows {
+            name: fc2,
+            cols: 1536
+        }
+    );
+    assert!(err.to_string().contains("1536"), "{err}");
 }

@@ -95,6 +95,7 @@ fn portable_kernels_match_plain_sums() {
         data: &w,
         scales: &[],
         panels: None,
+        pairs: false,
     };
     let mut out = vec![0.0f32; m * n];
     (Kernels::PORTABLE.f32)(&a, m, &mat, &mut out, false);
@@ -118,6 +119,7 @@ fn portable_kernels_match_plain_sums() {
         data: &qw,
         scales: &w_scales,
         panels: None,
+        pairs: false,
     };
     (Kernels::PORTABLE.i8)(&qa, &a_scales, m, &qmat, &mut out, false);
     for i in 0..m {

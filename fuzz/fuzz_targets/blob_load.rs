@@ -114,10 +114,10 @@ impl Bytes {
     }
 }
 
-/// Byte 0 picks the precision (0 f32, 1 f16, 2 int8), byte 1 the input channels
+/// Byte 0 picks the precision (0 f32, 1 f16, 2 int8, 3 int8 stored as pairs), byte 1 the input channels
 /// (0 depth, 1 RGB, 2 RGB-D), an optional byte 2 the PatchExpand layout (0 reference,
 /// 1 pixel shuffle); the weights (small, finite), int8 scales (positive) and input come
-/// from a fixed stream. Only these 27 exact recipes run: each costs a forward pass,
+/// from a fixed stream. Only these 36 exact recipes run: each costs a forward pass,
 /// and the fuzzer is to spend its time on the parser.
 fn run_recipe(recipe: &[u8]) {
     let (p, c, l) = match *recipe {
@@ -128,10 +128,11 @@ fn run_recipe(recipe: &[u8]) {
     let Some(layout) = ExpandLayout::from_byte(l) else {
         return;
     };
-    let precision = match p {
-        0 => Precision::F32,
-        1 => Precision::F16,
-        2 => Precision::Int8,
+    let (precision, paired) = match p {
+        0 => (Precision::F32, false),
+        1 => (Precision::F16, false),
+        2 => (Precision::Int8, false),
+        3 => (Precision::Int8, true),
         _ => return,
     };
     let in_chans = match c {
@@ -147,6 +148,7 @@ fn run_recipe(recipe: &[u8]) {
         F32(Vec<f32>),
         F16(Vec<H>),
         I8(Vec<i8>),
+        Pairs(Vec<u8>),
     }
     let mut specs = Vec::new();
     tensor_specs(&cfg, precision, |s| specs.push(s));
@@ -171,7 +173,10 @@ fn run_recipe(recipe: &[u8]) {
                         .map(|_| From::from((bytes.u8() % 5) as i8 - 2))
                         .collect(),
                 ),
+                // Any bytes decode as pairs.
+                (DType::I8, _) if paired => Owned::Pairs((0..n).map(|_| bytes.u8()).collect()),
                 (DType::I8, _) => Owned::I8((0..n).map(|_| bytes.u8() as i8).collect()),
+                (DType::I8Pairs, _) => unreachable!("tensor_specs names no pairs"),
             };
             ([s.shape[0] as u32, s.shape[1] as u32], data)
         })
@@ -183,6 +188,7 @@ fn run_recipe(recipe: &[u8]) {
                 Owned::F32(v) => TensorData::F32(v),
                 Owned::F16(v) => TensorData::F16(v),
                 Owned::I8(v) => TensorData::I8(v),
+                Owned::Pairs(v) => TensorData::I8Pairs(v),
             };
             (*shape, data)
         })

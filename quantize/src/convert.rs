@@ -110,6 +110,10 @@ pub fn build_blob(
                 pending_scales = Some(scales);
                 Owned::I8(q)
             }
+            DType::I8Pairs => bail!(
+                "{}: the network's tensor list names no paired tensors",
+                spec.name
+            ),
         };
         owned.push((shape, data));
     }

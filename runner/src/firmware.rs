@@ -12,9 +12,14 @@
 
 use std::collections::BTreeMap;
 
+use tfgrasp_core::blob::{
+    encode_pairs, encoded_len, write_blob, Blob, BlobError, DType, PairsError, TensorData,
+    TensorEntry, WriteError, PAIRS_MAX_COLS,
+};
 use tfgrasp_core::config::MAP_PIXELS;
 use tfgrasp_core::preprocess::{prepare_depth, prepare_rgb, Crop, DepthFrame, RgbFrame};
 use tfgrasp_core::Grasp;
+use tfgrasp_host::blob::AlignedBlob;
 
 use crate::frame::{DepthImage, RgbImage};
 use crate::pipeline::{crop_for, DetectError, DetectOptions};
@@ -31,6 +36,75 @@ fn header(magic: &[u8; 4], fields: &[u32]) -> Vec<u8> {
         out[4 + 4 * i..8 + 4 * i].copy_from_slice(&f.to_le_bytes());
     }
     out
+}
+
+/// Why [`paired_blob`] could not rewrite a blob.
+#[derive(Debug, thiserror::Error)]
+pub enum PairedBlobError {
+    /// The blob does not parse.
+    #[error("{0}")]
+    Blob(BlobError),
+    /// A tensor's table entry is malformed or out of bounds.
+    #[error("tensor {0}: malformed or out-of-bounds table entry")]
+    Entry(usize),
+    /// An int8 matrix cannot be paired.
+    #[error("tensor {index}: {error}")]
+    Pairs {
+        /// Position in the table.
+        index: usize,
+        /// Why.
+        error: PairsError,
+    },
+    /// The rewritten blob does not encode.
+    #[error("{0}")]
+    Write(WriteError),
+}
+
+/// `blob` with every int8 matrix whose rows pairs can hold (even, at most
+/// [`PAIRS_MAX_COLS`]) stored as [`DType::I8Pairs`], the layout the
+/// Cortex-M DSP kernel multiplies in 17 instructions per 24 multiply-adds
+/// instead of 18; the same values, so the same bits from every kernel.
+/// Other tensors, the header and the order are unchanged.
+pub fn paired_blob(blob: &[u8]) -> Result<Vec<u8>, PairedBlobError> {
+    let aligned = AlignedBlob::from_bytes(blob);
+    let parsed = Blob::parse(aligned.as_bytes()).map_err(PairedBlobError::Blob)?;
+    let mut reader = parsed.tensors();
+    let mut tensors: Vec<(TensorEntry, &[u8])> = Vec::new();
+    while let Some(next) = reader.next_tensor() {
+        tensors.push(next.map_err(|_| PairedBlobError::Entry(tensors.len()))?);
+    }
+    let mut paired: Vec<Vec<u8>> = Vec::new();
+    for (index, (entry, bytes)) in tensors.iter().enumerate() {
+        let cols = entry.shape[1] as usize;
+        if entry.dtype == DType::I8 && cols.is_multiple_of(2) && cols <= PAIRS_MAX_COLS {
+            let mut out = vec![0u8; bytes.len()];
+            encode_pairs(bytemuck::cast_slice(bytes), cols, &mut out)
+                .map_err(|error| PairedBlobError::Pairs { index, error })?;
+            paired.push(out);
+        }
+    }
+    let mut pairs = paired.iter();
+    let data = tensors
+        .iter()
+        .enumerate()
+        .map(|(index, (entry, bytes))| {
+            let cols = entry.shape[1] as usize;
+            let misaligned = |_| PairedBlobError::Entry(index);
+            let data = match entry.dtype {
+                DType::I8 if cols.is_multiple_of(2) && cols <= PAIRS_MAX_COLS => {
+                    TensorData::I8Pairs(pairs.next().map_or(&[][..], Vec::as_slice))
+                }
+                DType::I8 => TensorData::I8(bytemuck::cast_slice(bytes)),
+                DType::I8Pairs => TensorData::I8Pairs(bytes),
+                DType::F16 => TensorData::F16(bytemuck::try_cast_slice(bytes).map_err(misaligned)?),
+                DType::F32 => TensorData::F32(bytemuck::try_cast_slice(bytes).map_err(misaligned)?),
+            };
+            Ok((entry.shape, data))
+        })
+        .collect::<Result<Vec<_>, PairedBlobError>>()?;
+    let mut out = vec![0u8; encoded_len(parsed.header(), &data).map_err(PairedBlobError::Write)?];
+    write_blob(parsed.header(), &data, &mut out).map_err(PairedBlobError::Write)?;
+    Ok(out)
 }
 
 /// The blob image: header and blob.
@@ -194,6 +268,52 @@ mod tests {
         assert_eq!([field(0), field(1), field(2), field(3)], [1, 7, 9, 2]);
         assert_eq!(f.len(), HEADER + 8);
         assert_eq!(&f[HEADER..HEADER + 4], &1.5f32.to_le_bytes());
+    }
+
+    #[test]
+    fn paired_blobs_hold_the_same_values() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../weights/tfgrasp_c24_d_rotmix.int8.tfg"
+        );
+        let blob = std::fs::read(path).unwrap();
+        let paired = paired_blob(&blob).unwrap();
+        assert_eq!(paired.len(), blob.len());
+        let (a, b) = (
+            AlignedBlob::from_bytes(&blob),
+            AlignedBlob::from_bytes(&paired),
+        );
+        let (a, b) = (
+            Blob::parse(a.as_bytes()).unwrap(),
+            Blob::parse(b.as_bytes()).unwrap(),
+        );
+        assert_eq!(a.header(), b.header());
+        let (mut ra, mut rb) = (a.tensors(), b.tensors());
+        let mut pairs = 0;
+        while let Some(ta) = ra.next_tensor() {
+            let ((ea, da), (eb, db)) = (ta.unwrap(), rb.next_tensor().unwrap().unwrap());
+            assert_eq!(ea.shape, eb.shape);
+            let cols = ea.shape[1] as usize;
+            if ea.dtype == DType::I8 && cols <= PAIRS_MAX_COLS {
+                assert_eq!(eb.dtype, DType::I8Pairs);
+                for (p, v) in db.chunks_exact(2).zip(da.chunks_exact(2)) {
+                    let lane = i16::from_le_bytes([p[0], p[1]]);
+                    assert_eq!(lane, 256 * i16::from(v[1] as i8) + i16::from(v[0] as i8));
+                }
+                pairs += 1;
+            } else {
+                assert_eq!((ea.dtype, da), (eb.dtype, db));
+            }
+        }
+        assert!(rb.next_tensor().is_none());
+        // Every matrix but the deepest MLPs' second layers (rows of 768).
+        assert!(pairs > 50, "{pairs} paired");
+        assert!(matches!(
+            paired_blob(&blob[..100]),
+            Err(PairedBlobError::Blob(
+                BlobError::ChecksumMismatch | BlobError::Truncated
+            ))
+        ));
     }
 
     #[test]

@@ -83,6 +83,10 @@ struct FirmwareImageArgs {
     /// Where to write the frame image.
     #[arg(long, value_name = "FILE")]
     frame_out: PathBuf,
+    /// Write the int8 weights as the model stores them, not paired for the
+    /// Cortex-M DSP kernel (the same grasps; to compare the two layouts).
+    #[arg(long)]
+    plain_weights: bool,
 }
 
 #[derive(Args)]
@@ -425,6 +429,11 @@ fn firmware_image(args: &FirmwareImageArgs) -> Result<()> {
         .with_context(|| args.frame.display().to_string())?;
     let write = |out: &Path, bytes: Vec<u8>| {
         std::fs::write(out, bytes).with_context(|| format!("cannot write {}", out.display()))
+    };
+    let blob = if args.plain_weights {
+        blob
+    } else {
+        firmware::paired_blob(&blob).with_context(|| path.display().to_string())?
     };
     write(&args.blob_out, firmware::blob_image(&blob))?;
     write(&args.frame_out, firmware::frame_image(crop, &input))
