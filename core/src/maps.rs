@@ -37,16 +37,52 @@ fn round_half_away(v: f32) -> i32 {
     t + i32::from(fraction >= 0.5) - i32::from(fraction <= -0.5)
 }
 
+/// The fixed-point elements' encoding as defined: `value / scale` clamped to
+/// `[min, max]` (integers; NaN stays NaN), rounded half away from zero (NaN
+/// to 0). [`MapElem::encode`] of `i16` and `i8` computes this on every
+/// target (on the Cortex-M7 as `VCVTA` and `SSAT`, see
+/// [`rounded_saturated`]).
+#[inline(always)]
+pub fn fixed_point_encoding(value: f32, scale: f32, min: i32, max: i32) -> i32 {
+    round_half_away((value / scale).clamp(min as f32, max as f32))
+}
+
+/// [`fixed_point_encoding`] of `q = value / scale` into a signed `BITS`-bit
+/// range on an FPv5 FPU: `VCVTA.S32.F32` rounds half away from zero,
+/// saturating to i32 (NaN to 0), and `SSAT` clamps to the range; rounding
+/// and clamping to integer bounds commute, so the result is the same.
+#[cfg(tfgrasp_arm_fpv5)]
+#[inline(always)]
+fn rounded_saturated<const BITS: u32>(q: f32) -> i32 {
+    let r: i32;
+    // SAFETY: register-only FPv5 and Armv7-M instructions (`VCVTA`, `VMOV`,
+    // `SSAT`), which the build script enabled this code for.
+    unsafe {
+        core::arch::asm!(
+            "vcvta.s32.f32 {t}, {q}",
+            "vmov {r}, {t}",
+            "ssat {r}, #{bits}, {r}",
+            q = in(sreg) q,
+            t = out(sreg) _,
+            r = out(reg) r,
+            bits = const BITS,
+            options(pure, nomem, nostack, preserves_flags),
+        );
+    }
+    r
+}
+
 macro_rules! fixed_point_elem {
-    ($t:ty) => {
+    ($t:ty, $bits:literal) => {
         impl MapElem for $t {
             #[inline(always)]
             fn encode(value: f32, scale: f32) -> Self {
-                // Rounding and clamping to the (integer) bounds commute, and
-                // NaN stays NaN through the clamp, which `round_half_away`
-                // maps to 0.
-                let q = (value / scale).clamp(<$t>::MIN as f32, <$t>::MAX as f32);
-                round_half_away(q) as $t
+                #[cfg(tfgrasp_arm_fpv5)]
+                return rounded_saturated::<$bits>(value / scale) as $t;
+                #[allow(unreachable_code)]
+                {
+                    fixed_point_encoding(value, scale, <$t>::MIN.into(), <$t>::MAX.into()) as $t
+                }
             }
             #[inline(always)]
             fn decode(self, scale: f32) -> f32 {
@@ -55,8 +91,8 @@ macro_rules! fixed_point_elem {
         }
     };
 }
-fixed_point_elem!(i16);
-fixed_point_elem!(i8);
+fixed_point_elem!(i16, 16);
+fixed_point_elem!(i8, 8);
 
 /// Scales of the three planes (ignored by f32 planes).
 #[derive(Clone, Copy, Debug, PartialEq)]

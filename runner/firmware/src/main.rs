@@ -15,6 +15,7 @@
 //! calibration <ticks> <instructions of the calibration loop>
 //! kernels <name>                   (arm-dsp, or portable with `portable-kernels`)
 //! check quantize_row <values>      (see [`selfcheck`]; before the frame)
+//! check map_encoding <values>      (likewise)
 //! phase <name> <ticks>             (set_input, each forward phase, detect)
 //! grasp <row> <col> <angle> <length> <jaw> <quality>   (frame pixels)
 //! memory arena=<B> stack=<B> image=<B> blob=<B> ram=<B> frame=<B>
@@ -104,8 +105,8 @@ impl core::fmt::Display for Failure {
             Self::Engine(e) => write!(f, "{e}"),
             Self::Check(m) => write!(
                 f,
-                "quantize_row gives {} where quantize_i8 gives {} (value bits {:08x}, inverse scale bits {:08x})",
-                m.row, m.element, m.value, m.inv_scale
+                "{}: {} where the definition gives {} (value bits {:08x}, scale bits {:08x})",
+                m.check, m.assembly, m.definition, m.value, m.scale
             ),
             Self::Output => f.write_str("semihosting output failed"),
         }
@@ -157,6 +158,8 @@ fn run(out: &mut impl Write) -> Result<(), Failure> {
 
     let checked = selfcheck::quantize_row_matches_quantize_i8().map_err(Failure::Check)?;
     writeln!(out, "check quantize_row {checked}")?;
+    let checked = selfcheck::map_encoding_matches_its_definition().map_err(Failure::Check)?;
+    writeln!(out, "check map_encoding {checked}")?;
 
     let blob = image::blob().map_err(Failure::Image)?;
     let frame = image::frame().map_err(Failure::Image)?;
