@@ -805,11 +805,15 @@ fn scores_block<const R: usize>(
 ) -> usize {
     let n = WINDOW_TOKENS;
     let mut acc = [[0.0f32; WINDOW_TOKENS]; R];
-    let tiled = cfg!(tfgrasp_arm_fpu)
-        && match <&mut [[f32; WINDOW_TOKENS]; 3]>::try_from(&mut acc[..]) {
-            Ok(acc) => crate::kernels::window::scores_3(&q[t1 * hd..], kt, hd, acc),
-            Err(_) => false,
-        };
+    let tiled = cfg!(tfgrasp_arm_fpu) && {
+        let q = &q[t1 * hd..];
+        match R {
+            3 => <&mut [[f32; WINDOW_TOKENS]; 3]>::try_from(&mut acc[..])
+                .is_ok_and(|acc| crate::kernels::window::scores_3(q, kt, hd, acc)),
+            1 => crate::kernels::window::scores_1(q, kt, hd, &mut acc[0]),
+            _ => false,
+        }
+    };
     if !tiled {
         for d in 0..hd {
             let kr = &kt[d * n..][..n];
@@ -1146,8 +1150,9 @@ fn attention<N: Numerics>(
                         out,
                         false,
                     );
-                    // The AVX2 build adds the keys' bias as it transposes them.
-                    if part != 1 || !avx2 {
+                    // The AVX2 and Arm FPU builds add the keys' bias as they
+                    // transpose them.
+                    if part != 1 || !(avx2 || cfg!(tfgrasp_arm_fpu)) {
                         add_bias(out, &blk.qkv.bias[lo..lo + hd]);
                     }
                 }
@@ -1168,7 +1173,17 @@ fn attention<N: Numerics>(
                     // whose kernels require AVX-512 F.
                     avx512 && unsafe { x86::transpose_keys(&bufs.tile_out[..n * hd], hd, kt) }
                 };
-                #[cfg(not(target_arch = "x86_64"))]
+                #[cfg(tfgrasp_arm_fpu)]
+                let transposed = {
+                    let k_bias = &blk.qkv.bias[dim + h * hd..][..hd];
+                    let k = &mut bufs.tile_out[..n * hd];
+                    let done = arm::transpose_keys(k, hd, k_bias, kt);
+                    if !done {
+                        add_bias(k, k_bias);
+                    }
+                    done
+                };
+                #[cfg(not(any(target_arch = "x86_64", tfgrasp_arm_fpu)))]
                 let transposed = false;
                 if !transposed {
                     // Key t's row into column t (a strided walk, without an

@@ -2798,6 +2798,63 @@ pub(crate) mod window {
         true
     }
 
+    /// `acc[c] = sum_d q[d] * kt[d * 49 + c]` for one query row (`q`, `hd`
+    /// values) and the 49 keys, as [`scores_3`] for a block's last row: per 7
+    /// keys and step one 1-float and one 7-float `VLDM` and 7 `VMLA.F32`.
+    /// Returns false (and writes nothing) when the operands are too short.
+    #[inline(never)]
+    pub(crate) fn scores_1(q: &[f32], kt: &[f32], hd: usize, acc: &mut [f32; N]) -> bool {
+        if hd == 0 || q.len() < hd || kt.len() < hd * N {
+            return false;
+        }
+        for c in (0..N).step_by(7) {
+            #[cfg(tfgrasp_arm_fpu)]
+            // SAFETY: q[..hd] and the 7 keys from c of the hd rows of kt lie
+            // inside the slices (checked above: c + 7 <= 49), as do
+            // acc[c..c + 7]. The loop runs hd >= 1 times. d0-d7 are declared
+            // clobbered; no stack use.
+            unsafe {
+                core::arch::asm!(
+                    "vldm {z}, {{s0-s6}}",
+                    "2:",
+                    "vldmia {q}!, {{s14}}",
+                    "vldmia {k}!, {{s7-s13}}",
+                    "add {k}, {k}, #168",
+                    "vmla.f32 s0, s14, s7",
+                    "vmla.f32 s1, s14, s8",
+                    "vmla.f32 s2, s14, s9",
+                    "vmla.f32 s3, s14, s10",
+                    "vmla.f32 s4, s14, s11",
+                    "vmla.f32 s5, s14, s12",
+                    "vmla.f32 s6, s14, s13",
+                    "subs {n}, {n}, #1",
+                    "bne 2b",
+                    "vstm {o}, {{s0-s6}}",
+                    z = in(reg) ZEROS.as_ptr(),
+                    q = inout(reg) q.as_ptr() => _,
+                    k = inout(reg) kt.as_ptr().add(c) => _,
+                    n = inout(reg) hd => _,
+                    o = in(reg) acc.as_mut_ptr().add(c),
+                    out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                    out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                    options(nostack),
+                );
+            }
+            #[cfg(not(tfgrasp_arm_fpu))]
+            {
+                let mut t = [0.0f32; 7];
+                for d in 0..hd {
+                    let qv = q[d];
+                    for (a, kv) in t.iter_mut().zip(&kt[d * N + c..][..7]) {
+                        *a += qv * kv;
+                    }
+                }
+                acc[c..c + 7].copy_from_slice(&t);
+            }
+        }
+        true
+    }
+
     /// `out[r * hd + j] = sum_t pt[t * 49 + r] * v[t * hd + j]` for the 49
     /// rows `r` and the `hd` columns `j` (`pt` is `P` transposed, `49 x 49`;
     /// `v` is `49 x hd`). Returns false (and writes nothing) when `hd` is not
@@ -2927,6 +2984,8 @@ mod tests {
             let kt: std::vec::Vec<f32> = values(hd * N, 7 + hd as u32).collect();
             let mut acc = [[0.0f32; N]; 3];
             assert!(window::scores_3(&q, &kt, hd, &mut acc));
+            let mut last = [0.0f32; N];
+            assert!(window::scores_1(&q[2 * hd..], &kt, hd, &mut last));
             for r in 0..3 {
                 for c in 0..N {
                     let mut s = 0.0f32;
@@ -2934,8 +2993,12 @@ mod tests {
                         s += q[r * hd + d] * kt[d * N + c];
                     }
                     assert_eq!(acc[r][c].to_bits(), s.to_bits(), "hd {hd} r {r} c {c}");
+                    if r == 2 {
+                        assert_eq!(last[c].to_bits(), s.to_bits(), "hd {hd} one row, c {c}");
+                    }
                 }
             }
+            assert!(!window::scores_1(&q[..hd - 1], &kt, hd, &mut last));
             let pt: std::vec::Vec<f32> = values(N * N, 3 + hd as u32).collect();
             let v: std::vec::Vec<f32> = values(N * hd, 5 + hd as u32).collect();
             let mut out = std::vec![0.0f32; N * hd];

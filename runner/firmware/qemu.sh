@@ -11,7 +11,8 @@
 # repository). Without --elf the firmware is built (cargo build --release).
 #
 # How it works: the host runner (`tfgrasp firmware image`) writes the model as a
-# flash image and the frame as `tfgrasp detect` prepares it (crop, hole filling,
+# flash image (its int8 matrices paired for the DSP kernel: the same values, the
+# same grasps; `--plain-weights` there keeps the stored layout) and the frame as `tfgrasp detect` prepares it (crop, hole filling,
 # normalisation) as a frame image; QEMU loads both at the fixed addresses of the
 # board's memory.x (-device loader), runs the firmware with semihosting, and
 # `tfgrasp firmware report` turns its output into the JSON line.

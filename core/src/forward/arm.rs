@@ -446,6 +446,70 @@ pub(super) fn add_bias_relu(rows: &mut [f32], bias: &[f32]) {
     )
 }
 
+/// `kt[d * 49 + t] = k[t * hd + d] + bias[d]` for the 49 keys `t` and the
+/// `hd` dimensions `d`: a head's keys with their bias (the portable
+/// `add_bias`, `k + bias`), transposed. Per 8 dimensions of a key one `VLDM`,
+/// 8 `VADD` and 8 `VSTR` down the 8 rows of `kt` (immediate offsets from two
+/// pointers, 196 bytes a row), where the compiled bias row and strided walk
+/// took about 6 instructions an element. Returns false (and writes nothing)
+/// unless `hd` is a multiple of 8 and the slices hold 49 keys. Not inlined
+/// (flash).
+#[inline(never)]
+pub(super) fn transpose_keys(k: &[f32], hd: usize, bias: &[f32], kt: &mut [f32]) -> bool {
+    const N: usize = super::WINDOW_TOKENS;
+    const _: () = assert!(N * 4 == 196);
+    if hd == 0 || !hd.is_multiple_of(8) || k.len() < N * hd || kt.len() < N * hd || bias.len() < hd
+    {
+        return false;
+    }
+    for d0 in (0..hd).step_by(8) {
+        // SAFETY: 49 iterations read k[t * hd + d0..][..8] (t < 49, d0 + 8 <=
+        // hd: inside `k`) and write kt[(d0 + j) * 49 + t] for j < 8 (inside
+        // `kt`, whose rows d0 + 6 and d0 + 7 the second pointer starts at);
+        // bias[d0..d0 + 8] is inside `bias` (checked above). FPU registers
+        // s0-s15 are declared clobbered (d0-d7); no stack use.
+        unsafe {
+            let rows = kt.as_mut_ptr().add(d0 * N);
+            core::arch::asm!(
+                "vldm {b}, {{s8-s15}}",
+                "2:",
+                "vldm {k}, {{s0-s7}}",
+                "add {k}, {k}, {step}",
+                "vadd.f32 s0, s0, s8",
+                "vadd.f32 s1, s1, s9",
+                "vadd.f32 s2, s2, s10",
+                "vadd.f32 s3, s3, s11",
+                "vadd.f32 s4, s4, s12",
+                "vadd.f32 s5, s5, s13",
+                "vadd.f32 s6, s6, s14",
+                "vadd.f32 s7, s7, s15",
+                "vstr s0, [{p}]",
+                "vstr s1, [{p}, #196]",
+                "vstr s2, [{p}, #392]",
+                "vstr s3, [{p}, #588]",
+                "vstr s4, [{p}, #784]",
+                "vstr s5, [{p}, #980]",
+                "vstr s6, [{p2}]",
+                "vstr s7, [{p2}, #196]",
+                "add {p}, {p}, #4",
+                "add {p2}, {p2}, #4",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                b = in(reg) bias.as_ptr().add(d0),
+                k = inout(reg) k.as_ptr().add(d0) => _,
+                step = in(reg) 4 * hd,
+                p = inout(reg) rows => _,
+                p2 = inout(reg) rows.add(6 * N) => _,
+                n = inout(reg) N => _,
+                out("d0") _, out("d1") _, out("d2") _, out("d3") _,
+                out("d4") _, out("d5") _, out("d6") _, out("d7") _,
+                options(nostack),
+            );
+        }
+    }
+    true
+}
+
 /// `out[t2 * 49 + r] = p[r][t2] * inv_sum[r]` for the 3 rows `r` of a
 /// softmax block and the 49 keys `t2`: P written transposed (a column of 3
 /// consecutive floats per key), at most 49 * 48 + 3 elements of `out` from
