@@ -55,17 +55,20 @@ pub fn fixed_point_encoding(value: f32, scale: f32, min: i32, max: i32) -> i32 {
 #[inline(always)]
 fn rounded_saturated<const BITS: u32>(q: f32) -> i32 {
     let r: i32;
-    // SAFETY: register-only FPv5 and Armv7-M instructions (`VCVTA`, `VMOV`,
-    // `SSAT`), which the build script enabled this code for.
+    // SAFETY: register-only FPv5 and Armv7-M instructions (`VMOV`, `VCVTA`,
+    // `SSAT`), which the build script enabled this code for; d0 (s0) is
+    // declared clobbered. The value passes through a core register: operands
+    // in FPU registers need the `vfp2` feature, which the Armv8-M targets do
+    // not list.
     unsafe {
         core::arch::asm!(
-            "vcvta.s32.f32 {t}, {q}",
-            "vmov {r}, {t}",
+            "vmov s0, {r}",
+            "vcvta.s32.f32 s0, s0",
+            "vmov {r}, s0",
             "ssat {r}, #{bits}, {r}",
-            q = in(sreg) q,
-            t = out(sreg) _,
-            r = out(reg) r,
+            r = inout(reg) q.to_bits() => r,
             bits = const BITS,
+            out("d0") _,
             options(pure, nomem, nostack, preserves_flags),
         );
     }
