@@ -1651,6 +1651,31 @@ mod arm_dsp {
             };
         }
 
+        /// The common end of [`dot4`]'s and [`dot6`]'s set-up: the entry into
+        /// the 8-quad loop (label 1) for `quads` (r0) quads of `$quad_bytes`
+        /// bytes each, `8 - (quads - 1) % 8` quads before its end, with bit 0
+        /// set (Thumb), stored at [sp+12]; the rows' start (r4) at [sp] and
+        /// skip (r3) at [sp+4]. Clobbers r0 and r12.
+        macro_rules! loop_entry {
+            ($quad_bytes:literal) => {
+                concat!(
+                    "sub r0, r0, #1\n",
+                    "and r0, r0, #7\n",
+                    "rsb r0, r0, #8\n",
+                    "mov r12, #",
+                    $quad_bytes,
+                    "\n",
+                    "mul r0, r0, r12\n",
+                    "adr r12, 1f\n",
+                    "add r0, r0, r12\n",
+                    "orr r0, r0, #1\n",
+                    "str r0, [sp, #12]\n",
+                    "str r4, [sp]\n",
+                    "str r3, [sp, #4]\n",
+                )
+            };
+        }
+
         /// Expands rows `p0` and `p0 + k` (bytes) for `quads` quads into
         /// words `4 * q..4 * q + 4` of every `step / 4` at `out`: each row's
         /// two words (see [`super::expand`]), for `PAIRS` weights or plain
@@ -1833,17 +1858,7 @@ mod arm_dsp {
                             "add r12, r3, r0, lsl #2",
                             "mla r12, r12, r1, r5",
                             "str r12, [sp, #8]",
-                            "sub r0, r0, #1",
-                            "and r0, r0, #7",
-                            "rsb r0, r0, #8",
-                            concat!("mov r12, #", $quad_bytes),
-                            "mul r0, r0, r12",
-                            "adr r12, 1f",
-                            "add r0, r0, r12",
-                            "orr r0, r0, #1",
-                            "str r0, [sp, #12]",
-                            "str r4, [sp]",
-                            "str r3, [sp, #4]",
+                            loop_entry!($quad_bytes),
                             "3:",
                             quad4!(smuad, $w),
                             "ldr pc, [sp, #12]",
@@ -1933,17 +1948,7 @@ mod arm_dsp {
                             "add r12, r3, r0, lsl #2",
                             "mla r12, r12, r1, r5",
                             "str r12, [sp, #8]",
-                            "sub r0, r0, #1",
-                            "and r0, r0, #7",
-                            "rsb r0, r0, #8",
-                            concat!("mov r12, #", $quad_bytes),
-                            "mul r0, r0, r12",
-                            "adr r12, 1f",
-                            "add r0, r0, r12",
-                            "orr r0, r0, #1",
-                            "str r0, [sp, #12]",
-                            "str r4, [sp]",
-                            "str r3, [sp, #4]",
+                            loop_entry!($quad_bytes),
                             "3:",
                             quad6!(smuad, $w),
                             "ldr pc, [sp, #12]",
