@@ -10,7 +10,7 @@
 # overrides the file name) on Cornell frames of $TFGRASP_SHARED/data/cornell/01
 # (default ../shared beside the repository), an int8 model with random weights
 # (`tfgrasp-quantize random-checkpoint`, converted to int8 calibrated on two Cornell
-# frames), and the runner's default model (pixel-shuffle layout) on one frame.
+# frames), and the runner's default model (pixel-shuffle layout) on two frames.
 # Fails, never skips, when data or QEMU is missing.
 set -euo pipefail
 
@@ -72,6 +72,7 @@ cases=(
   "$model|$cornell/pcd0121d.tiff|250,300"
   "$tmp/random.tfg|$cornell/pcd0110d.tiff|"
   "$repo/weights/tfgrasp_c24_d_rotmix.int8.tfg|$cornell/pcd0137d.tiff|"
+  "$repo/weights/tfgrasp_c24_d_rotmix.int8.tfg|$cornell/pcd0100d.tiff|"
 )
 pids=()
 for i in "${!cases[@]}"; do
