@@ -4,7 +4,7 @@
 #   <frame> <instructions> equal|DIFFER
 # then the instructions' minimum, median and maximum. Fails if any frame differs.
 #
-#   runner/firmware/frames.sh [--board mps2-an500] [--model M.tfg] [FRAME ...]
+#   runner/firmware/frames.sh [--board mps2-an500|mps3-an547] [--model M.tfg] [FRAME ...]
 #
 # Defaults: the runner's default model (weights/tfgrasp_c24_d_rotmix.int8.tfg) and
 # every Cornell depth frame of $TFGRASP_SHARED/data/cornell/01 (default ../shared
@@ -30,7 +30,8 @@ done
 
 case $board in
   mps2-an500) target=thumbv7em-none-eabihf ;;
-  *) echo "frames.sh: unknown board $board" >&2; exit 2 ;;
+  mps3-an547) target=thumbv8m.main-none-eabihf ;;
+  *) echo "frames.sh: unknown board $board (mps2-an500, mps3-an547)" >&2; exit 2 ;;
 esac
 (cd "$repo" && cargo build --release --quiet -p tfgrasp)
 (cd "$here" && cargo build --release --quiet --target "$target")

@@ -57,7 +57,8 @@ done
 
 case $board in
   mps2-an500) target=thumbv7em-none-eabihf; cpu=cortex-m7; blob_addr=0x00080000; frame_addr=0x60000000 ;;
-  *) echo "qemu.sh: unknown board $board (mps2-an500; the Cortex-M55 board mps3-an547 has no memory.x yet)" >&2; exit 2 ;;
+  mps3-an547) target=thumbv8m.main-none-eabihf; cpu=cortex-m55; blob_addr=0x28000000; frame_addr=0x60000000 ;;
+  *) echo "qemu.sh: unknown board $board (mps2-an500, mps3-an547)" >&2; exit 2 ;;
 esac
 
 [ -n "$model" ] || model=$repo/weights/${TFGRASP_FIRMWARE_MODEL:-trained_c24_d_cornell01.int8.tfg}

@@ -4,7 +4,7 @@
 # as printed (serde_json prints the shortest text that reads back as the same
 # f32, so equal text is equal bits).
 #
-#   runner/firmware/test.sh [--board mps2-an500]
+#   runner/firmware/test.sh [--board mps2-an500|mps3-an547]
 #
 # Models: the reference-trained embed-24 int8 model (weights/, TFGRASP_FIRMWARE_MODEL
 # overrides the file name) on Cornell frames of $TFGRASP_SHARED/data/cornell/01
@@ -23,7 +23,8 @@ board=mps2-an500
 
 case $board in
   mps2-an500) target=thumbv7em-none-eabihf ;;
-  *) echo "test.sh: unknown board $board" >&2; exit 2 ;;
+  mps3-an547) target=thumbv8m.main-none-eabihf ;;
+  *) echo "test.sh: unknown board $board (mps2-an500, mps3-an547)" >&2; exit 2 ;;
 esac
 
 [ -d "$cornell" ] || { echo "test.sh: Cornell frames missing: $cornell (set TFGRASP_SHARED)" >&2; exit 1; }

@@ -1,4 +1,4 @@
-//! Checks, on the target itself, that the core's Cortex-M7 rounding
+//! Checks, on the target itself, that the core's Cortex-M7 / M55 rounding
 //! assembly computes what its Rust definition does, on the values where
 //! rounding can go wrong ([`rounding_ties`], [`ROUNDING_SPECIALS`]) and a
 //! sweep of bit patterns over the whole f32 range, at three scales each:
