@@ -73,31 +73,37 @@ pub fn paired_blob(blob: &[u8]) -> Result<Vec<u8>, PairedBlobError> {
     while let Some(next) = reader.next_tensor() {
         tensors.push(next.map_err(|_| PairedBlobError::Entry(tensors.len()))?);
     }
-    let mut paired: Vec<Vec<u8>> = Vec::new();
-    for (index, (entry, bytes)) in tensors.iter().enumerate() {
-        let cols = entry.shape[1] as usize;
-        if entry.dtype == DType::I8 && cols.is_multiple_of(2) && cols <= PAIRS_MAX_COLS {
-            let mut out = vec![0u8; bytes.len()];
-            encode_pairs(bytemuck::cast_slice(bytes), cols, &mut out)
-                .map_err(|error| PairedBlobError::Pairs { index, error })?;
-            paired.push(out);
-        }
-    }
-    let mut pairs = paired.iter();
-    let data = tensors
+    // The paired bytes of each tensor that pairs can hold (`None` for the others).
+    let paired = tensors
         .iter()
         .enumerate()
         .map(|(index, (entry, bytes))| {
             let cols = entry.shape[1] as usize;
+            if entry.dtype != DType::I8 || !cols.is_multiple_of(2) || cols > PAIRS_MAX_COLS {
+                return Ok(None);
+            }
+            let mut out = vec![0u8; bytes.len()];
+            encode_pairs(bytemuck::cast_slice(bytes), cols, &mut out)
+                .map_err(|error| PairedBlobError::Pairs { index, error })?;
+            Ok(Some(out))
+        })
+        .collect::<Result<Vec<_>, PairedBlobError>>()?;
+    let data = tensors
+        .iter()
+        .zip(&paired)
+        .enumerate()
+        .map(|(index, ((entry, bytes), paired))| {
             let misaligned = |_| PairedBlobError::Entry(index);
-            let data = match entry.dtype {
-                DType::I8 if cols.is_multiple_of(2) && cols <= PAIRS_MAX_COLS => {
-                    TensorData::I8Pairs(pairs.next().map_or(&[][..], Vec::as_slice))
+            let data = match (entry.dtype, paired) {
+                (_, Some(paired)) => TensorData::I8Pairs(paired),
+                (DType::I8, None) => TensorData::I8(bytemuck::cast_slice(bytes)),
+                (DType::I8Pairs, None) => TensorData::I8Pairs(bytes),
+                (DType::F16, None) => {
+                    TensorData::F16(bytemuck::try_cast_slice(bytes).map_err(misaligned)?)
                 }
-                DType::I8 => TensorData::I8(bytemuck::cast_slice(bytes)),
-                DType::I8Pairs => TensorData::I8Pairs(bytes),
-                DType::F16 => TensorData::F16(bytemuck::try_cast_slice(bytes).map_err(misaligned)?),
-                DType::F32 => TensorData::F32(bytemuck::try_cast_slice(bytes).map_err(misaligned)?),
+                (DType::F32, None) => {
+                    TensorData::F32(bytemuck::try_cast_slice(bytes).map_err(misaligned)?)
+                }
             };
             Ok((entry.shape, data))
         })
