@@ -500,6 +500,50 @@ mod x86 {
         s
     }
 
+    /// [`lane_sum_ps`] of 8 vectors at once: lane `j` of the result is the
+    /// lanes of `v[j]` summed in order 0..8 from 0.0. An 8 x 8 transpose
+    /// puts lane `l` of every vector in one register, then 8 vertical adds
+    /// perform each vector's sums in the same order.
+    ///
+    /// # Safety
+    /// AVX2 must be available.
+    #[inline(always)]
+    unsafe fn lane_sums8_ps(v: [__m256; 8]) -> __m256 {
+        // SAFETY: register operations only; AVX2 is enabled by the caller.
+        unsafe {
+            // t[2p]: lanes 0, 1 | 4, 5 of v[2p] and v[2p + 1] interleaved;
+            // t[2p + 1]: lanes 2, 3 | 6, 7.
+            let t: [__m256; 8] = core::array::from_fn(|i| {
+                let (a, b) = (v[i & !1], v[i | 1]);
+                if i % 2 == 0 {
+                    _mm256_unpacklo_ps(a, b)
+                } else {
+                    _mm256_unpackhi_ps(a, b)
+                }
+            });
+            // u[4h + l]: lane l | lane l + 4 of v[4h..4h + 4].
+            let u: [__m256; 8] = core::array::from_fn(|i| {
+                let (h, l) = (i / 4, i % 4);
+                let (a, b) = (t[4 * h + l / 2], t[4 * h + 2 + l / 2]);
+                if l % 2 == 0 {
+                    _mm256_shuffle_ps::<0b01_00_01_00>(a, b)
+                } else {
+                    _mm256_shuffle_ps::<0b11_10_11_10>(a, b)
+                }
+            });
+            let mut s = _mm256_setzero_ps();
+            for l in 0..8 {
+                let row = if l < 4 {
+                    _mm256_permute2f128_ps::<0x20>(u[l], u[4 + l])
+                } else {
+                    _mm256_permute2f128_ps::<0x31>(u[l - 4], u[l])
+                };
+                s = _mm256_add_ps(s, row);
+            }
+            s
+        }
+    }
+
     /// Dot products of `RR` rows of `a` with `CC` weight rows, each `k` long.
     ///
     /// # Safety
@@ -579,9 +623,18 @@ mod x86 {
                 p += 8;
             }
             let mut out = [[0.0f32; CC]; RR];
-            for r in 0..RR {
-                for c in 0..CC {
-                    out[r][c] = lane_sum_ps(acc[r][c]);
+            if RR * CC == 8 {
+                let mut sums = [0.0f32; 8];
+                let v = lane_sums8_ps(core::array::from_fn(|j| acc[j / CC][j % CC]));
+                _mm256_storeu_ps(sums.as_mut_ptr(), v);
+                for (j, sum) in sums.into_iter().enumerate() {
+                    out[j / CC][j % CC] = sum;
+                }
+            } else {
+                for r in 0..RR {
+                    for c in 0..CC {
+                        out[r][c] = lane_sum_ps(acc[r][c]);
+                    }
                 }
             }
             while p < k {
