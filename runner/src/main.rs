@@ -25,7 +25,7 @@ use tfgrasp::frame::{self, DepthImage, FrameError, RgbImage};
 use tfgrasp::pipeline::{
     self, phase_name, DetectOptions, Detector, FrameResult, Timings, MAP_SIDE, MAX_GRASPS,
 };
-use tfgrasp::sim::{self, PixelGrasp, SimConfig};
+use tfgrasp::sim::{self, profile::ProfileParams, PixelGrasp, SimConfig};
 use tfgrasp_core::kernels::Kernels;
 use tfgrasp_core::preprocess::Crop;
 use tfgrasp_core::Precision;
@@ -190,6 +190,10 @@ struct SimArgs {
     /// object standing on the table.
     #[arg(long)]
     fixed_crop: bool,
+    /// Execute the network's grasp as detected, without fitting it to the
+    /// depth profile under its closing line.
+    #[arg(long)]
+    no_profile_fit: bool,
 }
 
 #[derive(Args)]
@@ -642,6 +646,7 @@ fn simulate(args: &SimArgs) -> Result<()> {
         noise: !args.no_noise,
         scene_file: args.scene.clone(),
         draw_dir: args.draw.clone(),
+        profile_fit: (!args.no_profile_fit).then(ProfileParams::default),
         ..SimConfig::default()
     };
     if let Some(dir) = &args.export_dataset {

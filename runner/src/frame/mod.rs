@@ -397,7 +397,7 @@ fn read_file(path: &Path) -> Result<Vec<u8>, FrameError> {
 }
 
 /// A depth reading the network can use.
-fn is_valid_depth(d: f32) -> bool {
+pub(crate) fn is_valid_depth(d: f32) -> bool {
     d.is_finite() && d > 0.0
 }
 

@@ -6,13 +6,14 @@
 //! kinematics ([`panda::camera_pose`]), ray-cast a depth frame
 //! ([`render::render`]), add sensor noise ([`noise::NoiseModel`]), hand the
 //! frame to the detector closure (the same preprocessing, engine and
-//! post-processing as `detect`), lift its best grasp into the base frame
-//! ([`grasp::grasp_from_pixels`]) and score it ([`score::score`]).
+//! post-processing as `detect`), fit its best grasp to the depth profile
+//! under its closing line ([`profile::fit_to_profile`]), lift it into the
+//! base frame ([`grasp::grasp_from_pixels`]) and score it ([`score::score`]).
 //!
 //! Module map: [`geom`] vectors/transforms/RNG, [`solid`] primitive
 //! intersections, [`scene`] scene description and files, [`panda`]
 //! kinematics, [`render`] ray casting, [`noise`] sensor model, [`grasp`]
-//! pixel and base-frame grasps, [`score`] evaluation, [`export`] images and
+//! pixel and base-frame grasps, [`profile`] the depth-profile fit, [`score`] evaluation, [`export`] images and
 //! Cornell-format datasets.
 
 pub mod export;
@@ -20,6 +21,7 @@ pub mod geom;
 pub mod grasp;
 pub mod noise;
 pub mod panda;
+pub mod profile;
 pub mod render;
 pub mod scene;
 pub mod score;
@@ -32,6 +34,7 @@ use serde::{Deserialize, Serialize};
 use crate::camera::{Intrinsics, IntrinsicsError};
 pub use grasp::{GraspPose, PixelGrasp};
 use noise::NoiseModel;
+use profile::ProfileParams;
 use scene::{Scene, SceneError, SceneObject, SceneParams};
 use score::{FailureReason, ScoreParams};
 
@@ -64,6 +67,12 @@ pub struct SimConfig {
     pub draw_dir: Option<PathBuf>,
     /// Scorer parameters.
     pub score: ScoreParams,
+    /// Fitting detections to the depth profile under their closing lines
+    /// before planning ([`profile::fit_to_profile`]): the executed grasp is
+    /// the first detection, in order of quality, that fits, fitted (the best
+    /// detection as given if none does). `None` executes the best detection
+    /// as the network gave it.
+    pub profile_fit: Option<ProfileParams>,
     /// Table top height for random scenes (m, base frame).
     pub table_z: f64,
     /// Random objects are placed over this central fraction of the image's
@@ -85,6 +94,7 @@ impl Default for SimConfig {
             scene_file: None,
             draw_dir: None,
             score: ScoreParams::default(),
+            profile_fit: Some(ProfileParams::default()),
             table_z: 0.0,
             placement_fraction: 0.3,
             max_objects: 3,
@@ -141,8 +151,12 @@ pub struct SceneResult {
     pub objects: Vec<SceneObject>,
     /// How many grasps the detector returned.
     pub detections: usize,
-    /// The executed (highest-quality) detection, full-frame pixels.
+    /// The highest-quality detection, full-frame pixels.
     pub detection: Option<PixelGrasp>,
+    /// What was executed: the first detection by quality that fits the depth
+    /// profile under its closing line, fitted ([`SimConfig::profile_fit`]);
+    /// the best detection itself if none fits or without the fit.
+    pub executed: Option<PixelGrasp>,
     /// That detection in the base frame.
     pub grasp: Option<GraspPose>,
     /// Whether the grasp succeeded.
@@ -276,7 +290,8 @@ impl Simulator {
         }
     }
 
-    /// Lifts and scores the best of `detections` on `frame`.
+    /// Plans (see [`SimConfig::profile_fit`]), lifts and scores one of
+    /// `detections` on `frame`.
     pub fn evaluate(&self, index: usize, frame: &Frame, detections: &[PixelGrasp]) -> SceneResult {
         let best = detections
             .iter()
@@ -289,6 +304,7 @@ impl Simulator {
             objects: frame.scene.objects.clone(),
             detections: detections.len(),
             detection: best,
+            executed: None,
             grasp: None,
             success: false,
             reason: Some(FailureReason::NoDetection),
@@ -296,8 +312,26 @@ impl Simulator {
             contact_width_m: None,
         };
         let Some(best) = best else { return result };
+        let executed = match &self.cfg.profile_fit {
+            Some(p) => {
+                // Reversed before the stable sort, so that of equal qualities
+                // the last comes first, as `best` takes it.
+                let mut ranked: Vec<&PixelGrasp> = detections
+                    .iter()
+                    .rev()
+                    .filter(|g| g.quality.is_finite())
+                    .collect();
+                ranked.sort_by(|a, b| b.quality.total_cmp(&a.quality));
+                ranked
+                    .into_iter()
+                    .find_map(|g| profile::fit_to_profile(g, &frame.depth, &self.cfg.intrinsics, p))
+                    .unwrap_or(best)
+            }
+            None => best,
+        };
+        result.executed = Some(executed);
         let Some(pose) =
-            grasp::grasp_from_pixels(&best, &frame.depth, &self.cfg.intrinsics, &frame.camera)
+            grasp::grasp_from_pixels(&executed, &frame.depth, &self.cfg.intrinsics, &frame.camera)
         else {
             result.reason = Some(FailureReason::NoDepth);
             return result;
@@ -339,7 +373,7 @@ where
             let path = dir.join(format!("scene{index:04}.png"));
             export::draw_frame(
                 &frame.depth,
-                result.detection.as_ref(),
+                result.executed.as_ref(),
                 result.success,
                 &path,
             )?;
@@ -388,6 +422,54 @@ mod tests {
         for key in ["scenes", "successes", "success_rate", "per_scene"] {
             assert!(json.get(key).is_some());
         }
+    }
+
+    /// The planner skips a better-scored detection on the bare table and
+    /// centres an off-centre one on its object; without the fit the table
+    /// grasp is executed.
+    #[test]
+    fn the_profile_fit_skips_table_grasps_and_centres_off_centre_ones() {
+        let fitted = SimConfig {
+            seed: 11,
+            ..Default::default()
+        };
+        let sim = Simulator::new(&fitted).unwrap();
+        let frame = sim.frame(0);
+        let gt = export::ground_truth_grasps(&frame, &fitted.intrinsics, &fitted.score)[0];
+        assert!(sim.evaluate(0, &frame, &[gt]).success, "{gt:?}");
+        let shift = 0.4 * gt.length;
+        let off_centre = PixelGrasp {
+            col: gt.col + shift * gt.angle.cos(),
+            row: gt.row - shift * gt.angle.sin(),
+            length: 0.5 * gt.length,
+            quality: 0.9,
+            ..gt
+        };
+        let on_table = PixelGrasp {
+            row: 20.0,
+            col: 20.0,
+            quality: 1.0,
+            ..gt
+        };
+        let r = sim.evaluate(0, &frame, &[on_table, off_centre]);
+        assert!(r.success, "{r:#?}");
+        assert_eq!(r.detection, Some(on_table));
+        let executed = r.executed.unwrap();
+        assert!(
+            (executed.col - gt.col).abs() < 0.25 * gt.length,
+            "{executed:?} {gt:?}"
+        );
+        assert!(executed.length > off_centre.length);
+        let as_given = Simulator::new(&SimConfig {
+            profile_fit: None,
+            ..fitted
+        })
+        .unwrap();
+        let r = as_given.evaluate(0, &frame, &[on_table, off_centre]);
+        assert!(!r.success);
+        assert_eq!(r.executed, Some(on_table));
+        let r = as_given.evaluate(0, &frame, &[off_centre]);
+        assert!(!r.success, "{r:#?}");
     }
 
     #[test]
