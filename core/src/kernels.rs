@@ -1704,6 +1704,31 @@ mod arm_dsp {
             };
         }
 
+        /// The `asm!` of a [`dot4`] or [`dot6`] loop: its instructions, then
+        /// the operands both take (rows and weights pointers in r4 and r5,
+        /// quads, columns, the sums' address and skip in r0..r3, the other
+        /// registers but r6 and r7 clobbered; see [`dot4`]).
+        macro_rules! dot_loop {
+            ($a:expr, $w:expr, $quads:expr, $cols:expr, $sums:expr, $skip:expr;
+             $($insn:expr),+ $(,)?) => {
+                asm!(
+                    $($insn),+,
+                    inout("r4") $a => _,
+                    inout("r5") $w => _,
+                    out("r12") _,
+                    out("lr") _,
+                    inout("r0") $quads => _,
+                    inout("r1") $cols => _,
+                    inout("r2") $sums => _,
+                    inout("r3") $skip => _,
+                    out("r8") _,
+                    out("r9") _,
+                    out("r10") _,
+                    out("r11") _,
+                )
+            };
+        }
+
         /// The common end of [`dot4`]'s and [`dot6`]'s set-up: the entry into
         /// the 8-quad loop (label 1) for `quads` (r0) quads of `$quad_bytes`
         /// bytes each, `8 - (quads - 1) % 8` quads before its end, with bit 0
@@ -1903,7 +1928,8 @@ mod arm_dsp {
                 ($w:ident, $quad_bytes:literal) => {
                     // SAFETY: as above.
                     unsafe {
-                        asm!(
+                        dot_loop!(
+                            a, w, quads, cols, sums, skip;
                             "push {{r6, r7}}",
                             "sub sp, sp, #16",
                             "add r6, r4, r0, lsl #5",
@@ -1934,18 +1960,6 @@ mod arm_dsp {
                             "bne 3b",
                             "add sp, sp, #16",
                             "pop {{r6, r7}}",
-                            inout("r4") a => _,
-                            inout("r5") w => _,
-                            out("r12") _,
-                            out("lr") _,
-                            inout("r0") quads => _,
-                            inout("r1") cols => _,
-                            inout("r2") sums => _,
-                            inout("r3") skip => _,
-                            out("r8") _,
-                            out("r9") _,
-                            out("r10") _,
-                            out("r11") _,
                         );
                     }
                 };
@@ -1991,7 +2005,8 @@ mod arm_dsp {
                 ($w:ident, $quad_bytes:literal) => {
                     // SAFETY: as above.
                     unsafe {
-                        asm!(
+                        dot_loop!(
+                            a, w, quads, cols, sums, skip;
                             "push {{r6, r7}}",
                             "sub sp, sp, #24",
                             "add r12, r0, r0, lsl #1",
@@ -2027,18 +2042,6 @@ mod arm_dsp {
                             "bne 3b",
                             "add sp, sp, #24",
                             "pop {{r6, r7}}",
-                            inout("r4") a => _,
-                            inout("r5") w => _,
-                            out("r12") _,
-                            out("lr") _,
-                            inout("r0") quads => _,
-                            inout("r1") cols => _,
-                            inout("r2") sums => _,
-                            inout("r3") skip => _,
-                            out("r8") _,
-                            out("r9") _,
-                            out("r10") _,
-                            out("r11") _,
                         );
                     }
                 };
