@@ -56,6 +56,24 @@
 #[cfg(test)]
 extern crate std;
 
+/// The Arm FPU code's 8-lane vector add, as `asm!` template text: s8-s15
+/// added into s0-s7 lane by lane (`vadd.f32 sI, sI, s(I + 8)`).
+#[cfg(tfgrasp_arm_fpu)]
+macro_rules! vadd8 {
+    () => {
+        concat!(
+            "vadd.f32 s0, s0, s8\n",
+            "vadd.f32 s1, s1, s9\n",
+            "vadd.f32 s2, s2, s10\n",
+            "vadd.f32 s3, s3, s11\n",
+            "vadd.f32 s4, s4, s12\n",
+            "vadd.f32 s5, s5, s13\n",
+            "vadd.f32 s6, s6, s14\n",
+            "vadd.f32 s7, s7, s15\n",
+        )
+    };
+}
+
 pub mod blob;
 pub mod config;
 pub mod engine;
