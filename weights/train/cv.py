@@ -91,6 +91,12 @@ RECIPES = {
                              "--shuffle", "--lr", "3e-4", "--warmup", "300", "--sim-scenes",
                              "2000", "--sim-fraction", "0.5",
                              "--init", str(HERE / "runs" / "boxes300.pt")],
+    # c24s-rot-mix-boxinit trained twice as long (the cosine schedule spans the 6000
+    # steps): its held-out top-1 still climbed at step 3000.
+    "c24s-rot-mix-boxinit-6k": ["--embed", "24", "--steps", "6000", "--input-scale", "10",
+                                "--shuffle", "--lr", "3e-4", "--warmup", "300",
+                                "--sim-scenes", "2000", "--sim-fraction", "0.5",
+                                "--init", str(HERE / "runs" / "boxes300.pt")],
     # c24s-rot-mix-boxinit at embed 48, from its own 300-step box network.
     "c48s-rot-mix-boxinit": ["--embed", "48", "--steps", "3000", "--input-scale", "10",
                              "--shuffle", "--lr", "3e-4", "--warmup", "300", "--sim-scenes",
