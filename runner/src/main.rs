@@ -194,6 +194,10 @@ struct SimArgs {
     /// depth profile under its closing line.
     #[arg(long)]
     no_profile_fit: bool,
+    /// Centre the crop on the largest object even where it is wider than the
+    /// hand opens (by default such objects come second).
+    #[arg(long, conflicts_with = "fixed_crop")]
+    any_object: bool,
 }
 
 #[derive(Args)]
@@ -675,12 +679,18 @@ fn simulate(args: &SimArgs) -> Result<()> {
         max_grasps: MAX_GRASPS,
         ..DetectOptions::default()
     };
+    // The hand's stroke less the planner's clearance each side.
+    let fit = ProfileParams::default();
+    let hand = focus::Hand {
+        fx: cfg.intrinsics.fx,
+        max_width_m: fit.max_opening_m - 2.0 * fit.margin_m,
+    };
     let report = sim::run(&cfg, |depth| {
         let opts = DetectOptions {
             crop_centre: if args.fixed_crop {
                 None
             } else {
-                focus::object_centre(depth)
+                focus::object_centre(depth, (!args.any_object).then_some(&hand))
             },
             ..opts
         };
