@@ -114,26 +114,9 @@ mod tests {
 
     #[test]
     fn lifts_a_grasp_on_a_step() {
-        let k = Intrinsics {
-            fx: 100.0,
-            fy: 100.0,
-            cx: 50.0,
-            cy: 50.0,
-            width: 100,
-            height: 100,
-        };
+        let k = crate::sim::fixtures::SMALL;
         // Table at depth 0.5, a 5 cm high block (depth 0.45) in the middle columns.
-        let mut data = vec![0.5f32; 100 * 100];
-        for row in 0..100 {
-            for col in 40..60 {
-                data[row * 100 + col] = if (row + col) % 7 == 0 { f32::NAN } else { 0.45 };
-            }
-        }
-        let depth = DepthImage {
-            width: 100,
-            height: 100,
-            metres: data,
-        };
+        let depth = crate::sim::fixtures::block(40..60, |row, col| (row + col) % 7 == 0);
         let g = PixelGrasp {
             row: 50.0,
             col: 50.0,

@@ -393,6 +393,39 @@ where
     })
 }
 
+/// Small hand-made frames for the planner's tests.
+#[cfg(test)]
+pub(crate) mod fixtures {
+    use super::DepthImage;
+    use crate::camera::Intrinsics;
+
+    /// 100 x 100 pixels, focal length 100 pixels, centred.
+    pub const SMALL: Intrinsics = Intrinsics {
+        fx: 100.0,
+        fy: 100.0,
+        cx: 50.0,
+        cy: 50.0,
+        width: 100,
+        height: 100,
+    };
+
+    /// A [`SMALL`] frame of a table at 0.5 m with a 5 cm block (depth 0.45) over
+    /// columns `cols` of every row; missing (NaN) where `hole(row, col)`.
+    pub fn block(cols: std::ops::Range<usize>, hole: impl Fn(usize, usize) -> bool) -> DepthImage {
+        let mut metres = vec![0.5f32; 100 * 100];
+        for row in 0..100 {
+            for col in cols.clone() {
+                metres[row * 100 + col] = if hole(row, col) { f32::NAN } else { 0.45 };
+            }
+        }
+        DepthImage {
+            width: 100,
+            height: 100,
+            metres,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -179,29 +179,11 @@ fn object_runs(raised: &[Option<bool>], max_gap: usize) -> Vec<(usize, usize)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    const K: Intrinsics = Intrinsics {
-        fx: 100.0,
-        fy: 100.0,
-        cx: 50.0,
-        cy: 50.0,
-        width: 100,
-        height: 100,
-    };
+    use crate::sim::fixtures::{self, SMALL as K};
 
     /// Table at 0.5 m with a block (depth 0.45) over columns `cols`.
     fn block(cols: std::ops::Range<usize>) -> DepthImage {
-        let mut metres = vec![0.5f32; 100 * 100];
-        for row in 0..100 {
-            for col in cols.clone() {
-                metres[row * 100 + col] = 0.45;
-            }
-        }
-        DepthImage {
-            width: 100,
-            height: 100,
-            metres,
-        }
+        fixtures::block(cols, |_, _| false)
     }
 
     fn grasp(col: f32, length: f32) -> PixelGrasp {
