@@ -187,7 +187,7 @@ struct SimArgs {
     #[arg(long, value_name = "DIR", conflicts_with = "draw")]
     export_dataset: Option<PathBuf>,
     /// Keep the crop at the frame centre instead of centring it on the largest
-    /// object standing on the table.
+    /// object standing on the table that the hand can close across.
     #[arg(long)]
     fixed_crop: bool,
     /// Execute the network's grasp as detected, without fitting it to the

@@ -13,8 +13,8 @@
 //! Module map: [`geom`] vectors/transforms/RNG, [`solid`] primitive
 //! intersections, [`scene`] scene description and files, [`panda`]
 //! kinematics, [`render`] ray casting, [`noise`] sensor model, [`grasp`]
-//! pixel and base-frame grasps, [`profile`] the depth-profile fit, [`score`] evaluation, [`export`] images and
-//! Cornell-format datasets.
+//! pixel and base-frame grasps, [`profile`] the depth-profile fit, [`score`]
+//! evaluation, [`export`] images and Cornell-format datasets.
 
 pub mod export;
 pub mod geom;
@@ -157,7 +157,7 @@ pub struct SceneResult {
     /// profile under its closing line, fitted ([`SimConfig::profile_fit`]);
     /// the best detection itself if none fits or without the fit.
     pub executed: Option<PixelGrasp>,
-    /// That detection in the base frame.
+    /// The executed grasp in the base frame.
     pub grasp: Option<GraspPose>,
     /// Whether the grasp succeeded.
     pub success: bool,
