@@ -130,9 +130,13 @@ struct DetectArgs {
     #[arg(long, value_name = "RGB", action = clap::ArgAction::Append)]
     rgb: Vec<PathBuf>,
     /// Centre of the 224x224 network window in frame pixels (clamped into
-    /// the frame, as the reference's Cornell loader does). Default: centred.
-    #[arg(long, value_name = "ROW,COL", value_parser = parse_crop, allow_hyphen_values = true)]
-    crop: Option<(i64, i64)>,
+    /// the frame, as the reference's Cornell loader does), or `auto`: on the
+    /// largest object standing on the table that the hand closes across, as
+    /// `sim` aims it (the largest object without --camera or --intrinsics; the
+    /// frame centre when nothing stands out). Default: centred.
+    #[arg(long, value_name = "ROW,COL|auto", value_parser = parse_detect_crop,
+          allow_hyphen_values = true)]
+    crop: Option<CropArg>,
     /// Pinhole intrinsics in pixels: also report each grasp in the camera frame.
     #[arg(long, value_name = "FX,FY,CX,CY", value_parser = parse_intrinsics,
           conflicts_with = "camera", allow_hyphen_values = true)]
@@ -238,6 +242,35 @@ fn load<T>(path: &Path, read: fn(&Path) -> Result<T, FrameError>) -> Result<T> {
         FrameError::Unreadable { .. } => anyhow::Error::new(e),
         other => anyhow::Error::new(other).context(path.display().to_string()),
     })
+}
+
+/// Where `detect` puts the network window.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum CropArg {
+    /// Centred on this (row, col).
+    At(i64, i64),
+    /// On the object [`focus::object_centre`] picks.
+    Auto,
+}
+
+fn parse_detect_crop(s: &str) -> Result<CropArg, String> {
+    if s.trim() == "auto" {
+        return Ok(CropArg::Auto);
+    }
+    parse_crop(s)
+        .map(|(row, col)| CropArg::At(row, col))
+        .map_err(|e| format!("{e} (or auto)"))
+}
+
+/// The hand the crop is aimed for (`sim`, `detect --crop auto`): the Franka
+/// Hand's stroke less the planner's clearance each side, seen with focal
+/// length `fx`.
+fn hand(fx: f64) -> focus::Hand {
+    let fit = ProfileParams::default();
+    focus::Hand {
+        fx,
+        max_width_m: fit.max_opening_m - 2.0 * fit.margin_m,
+    }
 }
 
 fn parse_crop(s: &str) -> Result<(i64, i64), String> {
@@ -384,10 +417,18 @@ fn detect(args: &DetectArgs) -> Result<()> {
             Some(rgb_path) => Some(load(rgb_path, frame::load_rgb)?),
             None => None,
         };
+        let intrinsics = frame_intrinsics(args, depth.width, depth.height).with_context(here)?;
+        let crop_centre = match args.crop {
+            Some(CropArg::At(row, col)) => Some((row, col)),
+            Some(CropArg::Auto) => {
+                focus::object_centre(&depth, intrinsics.map(|k| hand(k.fx)).as_ref())
+            }
+            None => None,
+        };
         let opts = DetectOptions {
-            crop_centre: args.crop,
+            crop_centre,
             max_grasps: usize::from(args.grasps),
-            intrinsics: frame_intrinsics(args, depth.width, depth.height).with_context(here)?,
+            intrinsics,
             maps: args.maps.is_some(),
         };
         let result = detector
@@ -679,12 +720,7 @@ fn simulate(args: &SimArgs) -> Result<()> {
         max_grasps: MAX_GRASPS,
         ..DetectOptions::default()
     };
-    // The hand's stroke less the planner's clearance each side.
-    let fit = ProfileParams::default();
-    let hand = focus::Hand {
-        fx: cfg.intrinsics.fx,
-        max_width_m: fit.max_opening_m - 2.0 * fit.margin_m,
-    };
+    let hand = hand(cfg.intrinsics.fx);
     let report = sim::run(&cfg, |depth| {
         let opts = DetectOptions {
             crop_centre: if args.fixed_crop {

@@ -362,6 +362,52 @@ fn default_model_comes_from_the_weights_env_dir() {
     assert_eq!(json_lines(&ok(out)).len(), 1);
 }
 
+/// `--crop auto` centres the window where `focus::object_centre` puts it,
+/// preferring objects the hand closes across when the camera is known.
+#[test]
+fn detect_crop_auto_centres_on_the_object_focus_picks() {
+    let frame = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../docs/sample/sim_depth.png"
+    ));
+    let depth = tfgrasp::frame::load_depth(frame).unwrap();
+    let k = tfgrasp::camera::Intrinsics::D435_640X480;
+    let hand = tfgrasp::focus::Hand {
+        fx: k.fx,
+        max_width_m: 0.07,
+    };
+    for (camera, hand) in [(&["--camera", "d435"][..], Some(&hand)), (&[][..], None)] {
+        let (row, col) =
+            tfgrasp::focus::object_centre(&depth, hand).expect("objects in the sample");
+        let crop_of = |crop: &str| {
+            let args = [
+                &[
+                    "detect",
+                    "--model",
+                    s(depth_model()),
+                    s(frame),
+                    "--json",
+                    "--crop",
+                    crop,
+                ][..],
+                camera,
+            ]
+            .concat();
+            json_lines(&ok(run(&args)))[0]["crop"].clone()
+        };
+        let auto = crop_of("auto");
+        assert_eq!(auto, crop_of(&format!("{row},{col}")));
+        assert_ne!(
+            auto,
+            json_lines(&ok(run(&[
+                &["detect", "--model", s(depth_model()), s(frame), "--json"][..],
+                camera
+            ]
+            .concat())))[0]["crop"]
+        );
+    }
+}
+
 #[test]
 fn sim_json_is_valid_and_reproducible() {
     let args = [
@@ -840,6 +886,7 @@ fn bad_command_line_values_exit_2() {
     let detect = |extra: &[&str]| run(&[&["detect", "--model", model, s(&frame)], extra].concat());
     usage_error(detect(&["--crop", "a,b"]), "ROW,COL");
     usage_error(detect(&["--crop", "1"]), "ROW,COL");
+    usage_error(detect(&["--crop", "automatic"]), "or auto");
     usage_error(detect(&["--intrinsics", "1,2,3"]), "FX,FY,CX,CY");
     usage_error(detect(&["--grasps", "0"]), "--grasps");
     usage_error(detect(&["--grasps", "65"]), "--grasps");
