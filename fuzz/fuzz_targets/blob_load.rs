@@ -103,9 +103,9 @@ fn run_engine(model: &Model<'_>, fill: u8) {
 }
 
 /// A xorshift stream of bytes.
-struct Bytes(u32);
+struct Xorshift(u32);
 
-impl Bytes {
+impl Xorshift {
     fn u8(&mut self) -> u8 {
         self.0 ^= self.0 << 13;
         self.0 ^= self.0 >> 17;
@@ -142,7 +142,7 @@ fn run_recipe(recipe: &[u8]) {
         _ => return,
     };
     let cfg = ModelConfig::new(in_chans, 8).with_expand_layout(layout);
-    let mut bytes = Bytes(0x9e37_79b9);
+    let mut bytes = Xorshift(0x9e37_79b9);
 
     enum Owned<H> {
         F32(Vec<f32>),

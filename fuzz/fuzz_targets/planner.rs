@@ -11,36 +11,7 @@ use tfgrasp::focus::{object_centre, Hand};
 use tfgrasp::frame::DepthImage;
 use tfgrasp::sim::profile::{fit_to_profile, ProfileParams};
 use tfgrasp::sim::PixelGrasp;
-
-struct Bytes<'a>(&'a [u8]);
-
-impl Bytes<'_> {
-    fn u8(&mut self) -> u8 {
-        match self.0.split_first() {
-            Some((&b, rest)) => {
-                self.0 = rest;
-                b
-            }
-            None => 0,
-        }
-    }
-    /// Mostly values on a grid of `scale`; sometimes NaN, infinities, a
-    /// negative value or junk bits.
-    fn f32(&mut self, scale: f32) -> f32 {
-        match self.u8() {
-            0 => f32::NAN,
-            1 => f32::INFINITY,
-            2 => -1.0,
-            3 => f32::from_bits(u32::from_le_bytes([
-                self.u8(),
-                self.u8(),
-                self.u8(),
-                self.u8(),
-            ])),
-            v => (v - 4) as f32 * scale,
-        }
-    }
-}
+use tfgrasp_fuzz::Bytes;
 
 fuzz_target!(|data: &[u8]| {
     let mut b = Bytes(data);
@@ -86,7 +57,7 @@ fuzz_target!(|data: &[u8]| {
     }
     let hand = Hand {
         fx,
-        max_width_m: 0.07,
+        max_width_m: ProfileParams::default().widest_object_m(),
     };
     for h in [None, Some(&hand)] {
         if let Some((r, c)) = object_centre(&depth, h) {

@@ -7,35 +7,7 @@ use tfgrasp_core::config::MAP_PIXELS;
 use tfgrasp_core::maps::{GraspMaps, MapElem, MapScales};
 use tfgrasp_core::postprocess::{detect_grasps, AngleAverage, PostParams};
 use tfgrasp_core::Grasp;
-
-struct Bytes<'a>(&'a [u8]);
-
-impl Bytes<'_> {
-    fn u8(&mut self) -> u8 {
-        match self.0.split_first() {
-            Some((&b, rest)) => {
-                self.0 = rest;
-                b
-            }
-            None => 0,
-        }
-    }
-    /// Mostly small, sensible values; sometimes NaN, infinities or junk bits.
-    fn f32(&mut self, scale: f32) -> f32 {
-        match self.u8() {
-            0 => f32::NAN,
-            1 => f32::INFINITY,
-            2 => -1.0,
-            3 => f32::from_bits(u32::from_le_bytes([
-                self.u8(),
-                self.u8(),
-                self.u8(),
-                self.u8(),
-            ])),
-            v => (v - 4) as f32 * scale,
-        }
-    }
-}
+use tfgrasp_fuzz::Bytes;
 
 fn plane<T: MapElem>(pool: &[u8], len: usize, salt: usize, scale: f32, quant: u8) -> Vec<T> {
     (0..len)

@@ -7,31 +7,10 @@ use tfgrasp_core::config::MAP_PIXELS;
 use tfgrasp_core::preprocess::{
     prepare_depth, prepare_rgb, Crop, DepthFrame, PreprocessError, RgbFrame,
 };
+use tfgrasp_fuzz::Bytes;
 
 /// Frames stay at most this many pixels a side so that an iteration stays fast.
 const MAX_SIDE: usize = 480;
-
-struct Bytes<'a>(&'a [u8]);
-
-impl Bytes<'_> {
-    fn u8(&mut self) -> u8 {
-        match self.0.split_first() {
-            Some((&b, rest)) => {
-                self.0 = rest;
-                b
-            }
-            None => 0,
-        }
-    }
-    fn u16(&mut self) -> u16 {
-        u16::from_le_bytes([self.u8(), self.u8()])
-    }
-    fn i64(&mut self) -> i64 {
-        let mut b = [0u8; 8];
-        b.iter_mut().for_each(|x| *x = self.u8());
-        i64::from_le_bytes(b)
-    }
-}
 
 /// The remaining bytes, cycled to `n` elements of `k` bytes each.
 fn cycled<T>(pool: &[u8], n: usize, k: usize, f: impl Fn(&[u8]) -> T) -> Vec<T> {

@@ -1,5 +1,10 @@
-//! The assertions fuzz targets share: the contract of a decoded depth frame, and what
-//! the grasp metric and annotation errors promise for any parsed input.
+//! What fuzz targets share: reading an input as parameters ([`Bytes`]), the
+//! contract of a decoded depth frame, and what the grasp metric and annotation
+//! errors promise for any parsed input.
+
+mod bytes;
+
+pub use bytes::Bytes;
 
 use tfgrasp::frame::{DepthImage, MAX_PIXELS, MAX_SIDE, MIN_SIDE};
 use tfgrasp_quantize::dataset::AnnotationError;

@@ -266,10 +266,9 @@ fn parse_detect_crop(s: &str) -> Result<CropArg, String> {
 /// Hand's stroke less the planner's clearance each side, seen with focal
 /// length `fx`.
 fn hand(fx: f64) -> focus::Hand {
-    let fit = ProfileParams::default();
     focus::Hand {
         fx,
-        max_width_m: fit.max_opening_m - 2.0 * fit.margin_m,
+        max_width_m: ProfileParams::default().widest_object_m(),
     }
 }
 

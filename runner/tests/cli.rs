@@ -374,7 +374,7 @@ fn detect_crop_auto_centres_on_the_object_focus_picks() {
     let k = tfgrasp::camera::Intrinsics::D435_640X480;
     let hand = tfgrasp::focus::Hand {
         fx: k.fx,
-        max_width_m: 0.07,
+        max_width_m: tfgrasp::sim::profile::ProfileParams::default().widest_object_m(),
     };
     for (camera, hand) in [(&["--camera", "d435"][..], Some(&hand)), (&[][..], None)] {
         let (row, col) =

@@ -293,11 +293,15 @@ impl Simulator {
     /// Plans (see [`SimConfig::profile_fit`]), lifts and scores one of
     /// `detections` on `frame`.
     pub fn evaluate(&self, index: usize, frame: &Frame, detections: &[PixelGrasp]) -> SceneResult {
-        let best = detections
+        // By quality, highest first; reversed before the stable sort so that of
+        // equal qualities the last detected comes first (as `max_by` takes it).
+        let mut ranked: Vec<&PixelGrasp> = detections
             .iter()
+            .rev()
             .filter(|g| g.quality.is_finite())
-            .max_by(|a, b| a.quality.total_cmp(&b.quality))
-            .copied();
+            .collect();
+        ranked.sort_by(|a, b| b.quality.total_cmp(&a.quality));
+        let best = ranked.first().map(|g| **g);
         let mut result = SceneResult {
             index,
             seed: frame.seed,
@@ -313,20 +317,10 @@ impl Simulator {
         };
         let Some(best) = best else { return result };
         let executed = match &self.cfg.profile_fit {
-            Some(p) => {
-                // Reversed before the stable sort, so that of equal qualities
-                // the last comes first, as `best` takes it.
-                let mut ranked: Vec<&PixelGrasp> = detections
-                    .iter()
-                    .rev()
-                    .filter(|g| g.quality.is_finite())
-                    .collect();
-                ranked.sort_by(|a, b| b.quality.total_cmp(&a.quality));
-                ranked
-                    .into_iter()
-                    .find_map(|g| profile::fit_to_profile(g, &frame.depth, &self.cfg.intrinsics, p))
-                    .unwrap_or(best)
-            }
+            Some(p) => ranked
+                .into_iter()
+                .find_map(|g| profile::fit_to_profile(g, &frame.depth, &self.cfg.intrinsics, p))
+                .unwrap_or(best),
             None => best,
         };
         result.executed = Some(executed);

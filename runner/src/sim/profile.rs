@@ -64,6 +64,13 @@ impl Default for ProfileParams {
     }
 }
 
+impl ProfileParams {
+    /// The widest object the fit accepts: the stroke less the clearance each side (m).
+    pub fn widest_object_m(&self) -> f64 {
+        self.max_opening_m - 2.0 * self.margin_m
+    }
+}
+
 /// `g` centred on, and opened to clear, the object run under its closing
 /// line in `depth` (see the module docs); `None` where there is none.
 pub fn fit_to_profile(
