@@ -2,16 +2,22 @@
 //! object choice and the depth-profile fit take any depths (NaN, infinite,
 //! negative, tiny), any focal length and any detection, and never panic; a
 //! fitted grasp is finite, keeps its angle and quality, opens at least as far
-//! as detected and stays in the frame; a crop centre lies in the frame.
+//! as detected and stays in the frame; the plan of one detection of finite
+//! quality is its fit or, failing that, itself; a crop centre lies in the
+//! frame.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use tfgrasp::camera::Intrinsics;
+use tfgrasp::camera::{Intrinsics, PixelGrasp};
 use tfgrasp::focus::{object_centre, Hand};
 use tfgrasp::frame::DepthImage;
-use tfgrasp::sim::profile::{fit_to_profile, ProfileParams};
-use tfgrasp::sim::PixelGrasp;
+use tfgrasp::profile::{fit_all, fit_to_profile, plan, ProfileParams};
 use tfgrasp_fuzz::Bytes;
+
+/// The grasp's fields as bits (NaN compares equal to itself).
+fn bits(g: &PixelGrasp) -> [u32; 5] {
+    [g.row, g.col, g.angle, g.length, g.quality].map(f32::to_bits)
+}
 
 fuzz_target!(|data: &[u8]| {
     let mut b = Bytes(data);
@@ -42,7 +48,19 @@ fuzz_target!(|data: &[u8]| {
         width,
         height,
     };
-    if let Some(fit) = fit_to_profile(&grasp, &depth, &k, &ProfileParams::default()) {
+    let params = ProfileParams::default();
+    let fit = fit_to_profile(&grasp, &depth, &k, &params);
+    // One detection: fit_all reports the fit; the plan is the fit, else the
+    // detection itself, if its quality is finite (else there is none).
+    let planned = fit_all(&[grasp], &depth, &k, &params);
+    assert_eq!(planned.len(), 1);
+    assert_eq!(planned[0].fitted, fit.is_some());
+    let expected = grasp.quality.is_finite().then(|| fit.unwrap_or(grasp));
+    assert_eq!(
+        plan(&[grasp], &depth, &k, &params).map(|g| bits(&g)),
+        expected.map(|g| bits(&g))
+    );
+    if let Some(fit) = fit {
         assert!(
             fit.row.is_finite() && fit.col.is_finite() && fit.length.is_finite(),
             "{fit:?}"

@@ -34,6 +34,22 @@ pub struct Intrinsics {
     pub height: usize,
 }
 
+/// A detection in full-frame (e.g. 640x480) pixels, image convention of
+/// this module: closing-line direction `(dcol, drow) = (cos angle, -sin angle)`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PixelGrasp {
+    /// Centre row (pixels, down).
+    pub row: f32,
+    /// Centre column (pixels, right).
+    pub col: f32,
+    /// Closing-line angle (rad).
+    pub angle: f32,
+    /// Opening along the closing line (pixels).
+    pub length: f32,
+    /// Network quality; the simulator executes the highest.
+    pub quality: f32,
+}
+
 /// Error for intrinsics that cannot describe a camera.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("invalid camera intrinsics: {0}")]

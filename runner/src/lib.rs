@@ -8,4 +8,5 @@ pub mod firmware;
 pub mod focus;
 pub mod frame;
 pub mod pipeline;
+pub mod profile;
 pub mod sim;

@@ -17,7 +17,7 @@ use serde::Serialize;
 use serde_json::json;
 use tfgrasp_host::{cli, outln};
 
-use tfgrasp::camera::Intrinsics;
+use tfgrasp::camera::{Intrinsics, PixelGrasp};
 use tfgrasp::draw::{self, ColourMap};
 use tfgrasp::firmware;
 use tfgrasp::focus;
@@ -25,7 +25,8 @@ use tfgrasp::frame::{self, DepthImage, FrameError, RgbImage};
 use tfgrasp::pipeline::{
     self, phase_name, DetectOptions, Detector, FrameResult, Timings, MAP_SIDE, MAX_GRASPS,
 };
-use tfgrasp::sim::{self, profile::ProfileParams, PixelGrasp, SimConfig};
+use tfgrasp::profile::ProfileParams;
+use tfgrasp::sim::{self, SimConfig};
 use tfgrasp_core::kernels::Kernels;
 use tfgrasp_core::preprocess::Crop;
 use tfgrasp_core::Precision;
@@ -161,6 +162,12 @@ struct DetectArgs {
     #[arg(long, value_name = "N", default_value_t = 5,
           value_parser = clap::value_parser!(u16).range(1..=MAX_GRASPS as i64))]
     grasps: u16,
+    /// Report grasps as detected. By default, with --camera or --intrinsics,
+    /// each grasp is fitted to the depth profile under its closing line
+    /// (centred on the object it crosses and opened to clear it, as `sim`
+    /// plans) and the fitted ones come first.
+    #[arg(long)]
+    no_profile_fit: bool,
 }
 
 #[derive(Args)]
@@ -429,6 +436,7 @@ fn detect(args: &DetectArgs) -> Result<()> {
             max_grasps: usize::from(args.grasps),
             intrinsics,
             maps: args.maps.is_some(),
+            profile_fit: (!args.no_profile_fit).then(ProfileParams::default),
         };
         let result = detector
             .detect(&depth, rgb.as_ref(), &opts)
@@ -541,6 +549,9 @@ struct JsonGrasp {
     /// Present when intrinsics are known; null when no valid depth is near the centre.
     #[serde(skip_serializing_if = "Option::is_none")]
     camera: Option<Option<JsonCamera>>,
+    /// Present when the profile fit ran: whether it moved and opened this grasp.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    fitted: Option<bool>,
 }
 
 impl JsonGrasp {
@@ -556,6 +567,7 @@ impl JsonGrasp {
             width: g.jaw,
             quality: g.quality,
             camera,
+            fitted: None,
         }
     }
 }
@@ -579,7 +591,10 @@ fn frame_json(
                     opening: c.opening_m,
                 })
             });
-            JsonGrasp::new(&g.to_core(), camera)
+            JsonGrasp {
+                fitted: fits(opts).then_some(g.fitted),
+                ..JsonGrasp::new(&g.to_core(), camera)
+            }
         })
         .collect();
     json!({
@@ -590,6 +605,11 @@ fn frame_json(
         "holes_filled": result.holes_filled,
         "grasps": grasps,
     })
+}
+
+/// Whether `detect` fits grasps to the depth profile with `opts`.
+fn fits(opts: &DetectOptions) -> bool {
+    opts.intrinsics.is_some() && opts.profile_fit.is_some()
 }
 
 fn print_frame_text(
@@ -617,6 +637,13 @@ fn print_frame_text(
             g.length,
             g.quality
         );
+        if fits(opts) {
+            line.push_str(if g.fitted {
+                "  fitted"
+            } else {
+                "  as detected"
+            });
+        }
         if opts.intrinsics.is_some() {
             match &g.camera {
                 Some(c) => line.push_str(&format!(

@@ -31,8 +31,9 @@ use tfgrasp_core::preprocess::{Crop, DepthFrame, RgbFrame};
 use tfgrasp_core::{BlobError, Engine, EngineError, Model, Plane, Precision};
 use tfgrasp_host::blob::AlignedBlob;
 
-use crate::camera::{CameraGrasp, Intrinsics};
+use crate::camera::{CameraGrasp, Intrinsics, PixelGrasp};
 use crate::frame::{DepthImage, FrameError, RgbImage};
+use crate::profile::{fit_all, ProfileParams};
 
 /// Side of the network input and output maps, and pixels of one map (the core's constants).
 pub use tfgrasp_core::config::{IMAGE_SIZE as MAP_SIDE, MAP_PIXELS};
@@ -140,6 +141,11 @@ pub struct DetectOptions {
     pub intrinsics: Option<Intrinsics>,
     /// Whether to copy out the three output maps.
     pub maps: bool,
+    /// With `intrinsics`: fit each grasp to the depth profile under its
+    /// closing line and list the fitted ones first ([`fit_all`]), so
+    /// that the first grasp is the one the simulator's planner executes
+    /// ([`crate::profile::plan`]).
+    pub profile_fit: Option<ProfileParams>,
 }
 
 impl Default for DetectOptions {
@@ -149,6 +155,7 @@ impl Default for DetectOptions {
             max_grasps: 5,
             intrinsics: None,
             maps: false,
+            profile_fit: None,
         }
     }
 }
@@ -173,6 +180,9 @@ pub struct FrameGrasp {
     pub camera: Option<CameraGrasp>,
     /// The depth used for `camera` (m).
     pub depth_m: Option<f64>,
+    /// Whether the profile fit moved and opened the grasp as detected
+    /// ([`DetectOptions::profile_fit`]).
+    pub fitted: bool,
 }
 
 impl FrameGrasp {
@@ -184,6 +194,17 @@ impl FrameGrasp {
             angle: self.angle,
             length: self.length,
             jaw: self.jaw,
+            quality: self.quality,
+        }
+    }
+
+    /// The grasp as the planner takes it ([`fit_all`]).
+    pub fn to_pixel(&self) -> PixelGrasp {
+        PixelGrasp {
+            row: self.row,
+            col: self.col,
+            angle: self.angle,
+            length: self.length,
             quality: self.quality,
         }
     }
@@ -432,26 +453,44 @@ impl<'b> Detector<'b> {
         timings.detect = start.elapsed();
 
         let (top, left) = (crop.top as f32, crop.left as f32);
-        let grasps = found
+        let frame_grasp = |row: f32, col: f32, length: f32, g: &tfgrasp_core::Grasp, fitted| {
+            let lifted = opts
+                .intrinsics
+                .and_then(|k| lift(&k, depth, row, col, g.angle, length));
+            FrameGrasp {
+                row,
+                col,
+                angle: g.angle,
+                length,
+                jaw: g.jaw,
+                quality: g.quality,
+                camera: lifted.map(|(c, _)| c),
+                depth_m: lifted.map(|(_, d)| d),
+                fitted,
+            }
+        };
+        let detected: Vec<FrameGrasp> = found
             .iter()
-            .take(opts.max_grasps.min(MAX_GRASPS))
-            .map(|g| {
-                let (row, col) = (g.row + top, g.col + left);
-                let lifted = opts
-                    .intrinsics
-                    .and_then(|k| lift(&k, depth, row, col, g.angle, g.length));
-                FrameGrasp {
-                    row,
-                    col,
-                    angle: g.angle,
-                    length: g.length,
-                    jaw: g.jaw,
-                    quality: g.quality,
-                    camera: lifted.map(|(c, _)| c),
-                    depth_m: lifted.map(|(_, d)| d),
-                }
-            })
+            .map(|g| frame_grasp(g.row + top, g.col + left, g.length, g, false))
             .collect();
+        let mut grasps = match (opts.intrinsics, opts.profile_fit) {
+            (Some(k), Some(p)) => {
+                let pixels: Vec<PixelGrasp> = detected.iter().map(FrameGrasp::to_pixel).collect();
+                fit_all(&pixels, depth, &k, &p)
+                    .into_iter()
+                    .map(|d| {
+                        let (f, g) = (d.grasp, &found[d.detection]);
+                        if d.fitted {
+                            frame_grasp(f.row, f.col, f.length, g, true)
+                        } else {
+                            detected[d.detection]
+                        }
+                    })
+                    .collect()
+            }
+            _ => detected,
+        };
+        grasps.truncate(opts.max_grasps.min(MAX_GRASPS));
         Ok(FrameResult {
             crop,
             grasps,

@@ -374,7 +374,7 @@ fn detect_crop_auto_centres_on_the_object_focus_picks() {
     let k = tfgrasp::camera::Intrinsics::D435_640X480;
     let hand = tfgrasp::focus::Hand {
         fx: k.fx,
-        max_width_m: tfgrasp::sim::profile::ProfileParams::default().widest_object_m(),
+        max_width_m: tfgrasp::profile::ProfileParams::default().widest_object_m(),
     };
     for (camera, hand) in [(&["--camera", "d435"][..], Some(&hand)), (&[][..], None)] {
         let (row, col) =
@@ -406,6 +406,72 @@ fn detect_crop_auto_centres_on_the_object_focus_picks() {
             .concat())))[0]["crop"]
         );
     }
+}
+
+/// With intrinsics `detect` plans as `sim` does: on the sample frame (default
+/// model) its first
+/// grasp is the one the simulator executes in the sample's scene, fitted grasps
+/// come before the others, and `--no-profile-fit` reports the grasps as detected.
+#[test]
+fn detect_with_a_camera_reports_the_grasp_sim_executes() {
+    let sample = |name: &str| {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../docs/sample")
+            .join(name)
+    };
+    let (frame, scene) = (sample("sim_depth.png"), sample("sim_scene.json"));
+    let grasps = |extra: &[&str]| -> Vec<Value> {
+        let args = [
+            &["detect", s(&frame), "--camera", "d435"][..],
+            &["--crop", "auto", "--grasps", "32", "--json"],
+            extra,
+        ]
+        .concat();
+        json_lines(&ok(run(&args)))[0]["grasps"]
+            .as_array()
+            .unwrap()
+            .clone()
+    };
+    let sim: Value = serde_json::from_str(
+        stdout(&ok(run(&[
+            "sim",
+            "--scene",
+            s(&scene),
+            "--seed",
+            "2",
+            "--json",
+        ])))
+        .trim(),
+    )
+    .expect("sim json");
+    let planned = &sim["per_scene"][0];
+    let same = |g: &Value, p: &Value| {
+        ["row", "col", "angle", "length", "quality"]
+            .iter()
+            .all(|k| (f(&g[*k]) - f(&p[*k])).abs() < 1e-3)
+    };
+    let fitted = grasps(&[]);
+    assert!(
+        same(&fitted[0], &planned["executed"]),
+        "{fitted:?} {planned}"
+    );
+    assert_eq!(fitted[0]["fitted"], true);
+    let flags: Vec<bool> = fitted
+        .iter()
+        .map(|g| g["fitted"].as_bool().unwrap())
+        .collect();
+    assert!(flags.windows(2).all(|w| w[0] >= w[1]), "{flags:?}");
+    let detected = grasps(&["--no-profile-fit"]);
+    assert!(
+        same(&detected[0], &planned["detection"]),
+        "{detected:?} {planned}"
+    );
+    assert!(detected.iter().all(|g| g.get("fitted").is_none()));
+    assert_eq!(fitted.len(), detected.len());
+    assert_ne!(
+        planned["executed"], planned["detection"],
+        "the fit moves this grasp"
+    );
 }
 
 #[test]

@@ -19,12 +19,13 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::geom::{add_scaled, Mat4, Vec3};
-use super::grasp::{GraspPose, PixelGrasp, DESCENT_M, TIP_CLEARANCE_M};
+use super::grasp::{GraspPose, DESCENT_M, TIP_CLEARANCE_M};
 use super::render::{Render, SURFACE_NONE, SURFACE_OBJECT0, SURFACE_TABLE};
 use super::scene::Shape;
 use super::score::{score_with_geometry, ScoreParams};
 use super::{DepthImage, Frame, SimConfig, SimError, Simulator};
 use crate::camera::Intrinsics;
+use crate::camera::PixelGrasp;
 
 fn output_err(path: &Path, e: impl std::fmt::Display) -> SimError {
     SimError::Output {

@@ -1,28 +1,12 @@
-//! Grasps in the 640x480 camera frame and in the robot base frame, and the
-//! planning step between them (what a robot would execute for a detection).
+//! Grasps in the robot base frame, and the step from a detection in frame
+//! pixels ([`PixelGrasp`]) to one (what a robot would execute for it).
 
 use serde::{Deserialize, Serialize};
 
 use super::geom::{normalize, Mat4, Vec3};
 use super::render::pixel_to_base;
 use super::DepthImage;
-use crate::camera::Intrinsics;
-
-/// A detection in full-frame (e.g. 640x480) pixels, image convention of
-/// [`crate::camera`]: closing-line direction `(dcol, drow) = (cos angle, -sin angle)`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PixelGrasp {
-    /// Centre row (pixels, down).
-    pub row: f32,
-    /// Centre column (pixels, right).
-    pub col: f32,
-    /// Closing-line angle (rad).
-    pub angle: f32,
-    /// Opening along the closing line (pixels).
-    pub length: f32,
-    /// Network quality; the simulator executes the highest.
-    pub quality: f32,
-}
+use crate::camera::{Intrinsics, PixelGrasp};
 
 /// A top-down parallel-jaw grasp in the robot base frame.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -7,21 +7,21 @@
 //! ([`render::render`]), add sensor noise ([`noise::NoiseModel`]), hand the
 //! frame to the detector closure (the same preprocessing, engine and
 //! post-processing as `detect`), fit its best grasp to the depth profile
-//! under its closing line ([`profile::fit_to_profile`]), lift it into the
+//! under its closing line ([`crate::profile`], as `detect` does with
+//! intrinsics), lift it into the
 //! base frame ([`grasp::grasp_from_pixels`]) and score it ([`score::score`]).
 //!
 //! Module map: [`geom`] vectors/transforms/RNG, [`solid`] primitive
 //! intersections, [`scene`] scene description and files, [`panda`]
 //! kinematics, [`render`] ray casting, [`noise`] sensor model, [`grasp`]
-//! pixel and base-frame grasps, [`profile`] the depth-profile fit, [`score`]
-//! evaluation, [`export`] images and Cornell-format datasets.
+//! base-frame grasps, [`score`] evaluation, [`export`] images and
+//! Cornell-format datasets.
 
 pub mod export;
 pub mod geom;
 pub mod grasp;
 pub mod noise;
 pub mod panda;
-pub mod profile;
 pub mod render;
 pub mod scene;
 pub mod score;
@@ -31,10 +31,11 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+use crate::camera::PixelGrasp;
 use crate::camera::{Intrinsics, IntrinsicsError};
-pub use grasp::{GraspPose, PixelGrasp};
+use crate::profile::{self, ProfileParams};
+pub use grasp::GraspPose;
 use noise::NoiseModel;
-use profile::ProfileParams;
 use scene::{Scene, SceneError, SceneObject, SceneParams};
 use score::{FailureReason, ScoreParams};
 
@@ -293,15 +294,7 @@ impl Simulator {
     /// Plans (see [`SimConfig::profile_fit`]), lifts and scores one of
     /// `detections` on `frame`.
     pub fn evaluate(&self, index: usize, frame: &Frame, detections: &[PixelGrasp]) -> SceneResult {
-        // By quality, highest first; reversed before the stable sort so that of
-        // equal qualities the last detected comes first (as `max_by` takes it).
-        let mut ranked: Vec<&PixelGrasp> = detections
-            .iter()
-            .rev()
-            .filter(|g| g.quality.is_finite())
-            .collect();
-        ranked.sort_by(|a, b| b.quality.total_cmp(&a.quality));
-        let best = ranked.first().map(|g| **g);
+        let best = profile::by_quality(detections).first().copied();
         let mut result = SceneResult {
             index,
             seed: frame.seed,
@@ -316,13 +309,9 @@ impl Simulator {
             contact_width_m: None,
         };
         let Some(best) = best else { return result };
-        let executed = match &self.cfg.profile_fit {
-            Some(p) => ranked
-                .into_iter()
-                .find_map(|g| profile::fit_to_profile(g, &frame.depth, &self.cfg.intrinsics, p))
-                .unwrap_or(best),
-            None => best,
-        };
+        let executed = (self.cfg.profile_fit.as_ref())
+            .and_then(|p| profile::plan(detections, &frame.depth, &self.cfg.intrinsics, p))
+            .unwrap_or(best);
         result.executed = Some(executed);
         let Some(pose) =
             grasp::grasp_from_pixels(&executed, &frame.depth, &self.cfg.intrinsics, &frame.camera)

@@ -25,14 +25,12 @@
 //! Anything else (no valid depth, the whole line raised, nothing raised near
 //! the centre, a run too wide to grasp across) means the profile shows no
 //! object the hand can close on along that line; the planner then tries the
-//! next detection ([`super::Simulator::evaluate`]).
+//! next detection ([`crate::sim::Simulator::evaluate`], [`crate::pipeline::Detector::detect`]).
 
 use serde::{Deserialize, Serialize};
 
-use super::grasp::PixelGrasp;
-use super::DepthImage;
-use crate::camera::Intrinsics;
-use crate::frame::is_valid_depth;
+use crate::camera::{Intrinsics, PixelGrasp};
+use crate::frame::{is_valid_depth, DepthImage};
 
 /// Settings of [`fit_to_profile`].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -157,6 +155,70 @@ pub fn fit_to_profile(
     })
 }
 
+/// The finite-quality grasps of `detections` in the order the planner tries
+/// them: by quality, highest first; of equal qualities the later detection
+/// first (the one `Iterator::max_by` takes).
+pub fn by_quality(detections: &[PixelGrasp]) -> Vec<PixelGrasp> {
+    let mut ranked: Vec<PixelGrasp> = detections
+        .iter()
+        .rev()
+        .filter(|g| g.quality.is_finite())
+        .copied()
+        .collect();
+    ranked.sort_by(|a, b| b.quality.total_cmp(&a.quality));
+    ranked
+}
+
+/// A detection after the profile fit ([`fit_all`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Planned {
+    /// Its index in the detections given.
+    pub detection: usize,
+    /// The grasp: fitted, or as detected.
+    pub grasp: PixelGrasp,
+    /// Whether the profile fit took it ([`fit_to_profile`] gave `Some`).
+    pub fitted: bool,
+}
+
+/// `detections` each fitted where the profile allows ([`fit_to_profile`]):
+/// the fitted ones first, then the others as detected, each group in the
+/// order given.
+pub fn fit_all(
+    detections: &[PixelGrasp],
+    depth: &DepthImage,
+    k: &Intrinsics,
+    p: &ProfileParams,
+) -> Vec<Planned> {
+    let mut planned: Vec<Planned> = detections
+        .iter()
+        .enumerate()
+        .map(|(detection, g)| {
+            let fit = fit_to_profile(g, depth, k, p);
+            Planned {
+                detection,
+                grasp: fit.unwrap_or(*g),
+                fitted: fit.is_some(),
+            }
+        })
+        .collect();
+    planned.sort_by_key(|d| !d.fitted);
+    planned
+}
+
+/// The grasp to execute of `detections`: the first by [`by_quality`] that
+/// fits the profile, fitted, else the best as detected; `None` without a
+/// finite-quality detection.
+pub fn plan(
+    detections: &[PixelGrasp],
+    depth: &DepthImage,
+    k: &Intrinsics,
+    p: &ProfileParams,
+) -> Option<PixelGrasp> {
+    fit_all(&by_quality(detections), depth, k, p)
+        .first()
+        .map(|d| d.grasp)
+}
+
 /// The runs `(first, last)` of `true` in `raised`, each bridging up to
 /// `max_gap` consecutive missing (`None`) samples between raised ones.
 fn object_runs(raised: &[Option<bool>], max_gap: usize) -> Vec<(usize, usize)> {
@@ -201,6 +263,29 @@ mod tests {
             length,
             quality: 0.9,
         }
+    }
+
+    #[test]
+    fn fitted_detections_come_first_and_the_plan_takes_the_best_of_them() {
+        // Block over columns 45..=54; a stronger detection on the table at
+        // column 20 (nothing raised under it) and a weaker one on the block.
+        let depth = block(45..55);
+        let p = ProfileParams::default();
+        let on_table = grasp(20.0, 6.0);
+        let on_block = PixelGrasp {
+            quality: 0.5,
+            ..grasp(50.0, 6.0)
+        };
+        let planned = fit_all(&[on_table, on_block], &depth, &K, &p);
+        let order: Vec<(usize, bool)> = planned.iter().map(|d| (d.detection, d.fitted)).collect();
+        assert_eq!(order, [(1, true), (0, false)]);
+        assert_eq!(planned[1].grasp, on_table);
+        assert!(planned[0].grasp.length > on_block.length);
+        let executed = plan(&[on_table, on_block], &depth, &K, &p);
+        assert_eq!(executed, Some(planned[0].grasp));
+        // Nothing fits: the best as detected.
+        assert_eq!(plan(&[on_table], &depth, &K, &p), Some(on_table));
+        assert_eq!(plan(&[], &depth, &K, &p), None);
     }
 
     #[test]
