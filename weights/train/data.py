@@ -25,6 +25,11 @@ import numpy as np  # noqa: E402
 
 OUT = 224
 WIDTH_SCALE = 150.0
+# How a view's depth becomes the network input: "mean", the reference's clip(d - mean, -1, 1);
+# "table", clip(d - table, -1, 1) with the surface of `table_surface` (train.py --input).
+INPUT = "mean"
+# Grid step (pixels), rounds and height (m above the last fit) of `table_surface`.
+SURFACE_STEP, SURFACE_ROUNDS, SURFACE_ABOVE = 4, 4, 0.005
 
 
 @dataclasses.dataclass
@@ -163,6 +168,39 @@ class Augment:
         return Augment(rotate=False, zoom=(1.0, 1.0), shift=0.0, mirror=False, noise=0.0)
 
 
+def table_surface(d: np.ndarray) -> np.ndarray:
+    """The table under a view's depth `d` (H, W), evaluated at every pixel: a quadratic
+    surface in the pixel coordinates (the depth of a tilted plane seen by the Cornell camera
+    curves: a plane leaves 80% of the table's pixels more than 5 mm off), fitted by least
+    squares to every `SURFACE_STEP`-th pixel and refitted `SURFACE_ROUNDS` - 1 times without
+    the points standing more than `SURFACE_ABOVE` above (nearer the camera than) the last fit."""
+    h, w = d.shape
+
+    def basis(r, c):
+        r, c = r / h, c / w
+        return np.stack([np.ones_like(r), r, c, r * r, c * c, r * c], -1)
+
+    rr, cc = np.mgrid[0:h:SURFACE_STEP, 0:w:SURFACE_STEP].astype(np.float64)
+    a = basis(rr, cc).reshape(-1, 6)
+    z = d[::SURFACE_STEP, ::SURFACE_STEP].ravel().astype(np.float64)
+    keep = np.ones(z.size, bool)
+    coef = np.zeros(6)
+    coef[0] = z.mean()
+    for _ in range(SURFACE_ROUNDS):
+        if keep.sum() < 6:
+            break
+        coef = np.linalg.lstsq(a[keep], z[keep], rcond=None)[0]
+        keep = z - a @ coef > -SURFACE_ABOVE
+    r, c = np.arange(h)[:, None] / h, np.arange(w)[None, :] / w
+    return coef[0] + coef[1] * r + coef[2] * c + coef[3] * r * r + coef[4] * c * c + coef[5] * r * c
+
+
+def normalise(d: np.ndarray) -> np.ndarray:
+    """The network input of a view's depth (see `INPUT`)."""
+    base = table_surface(d) if INPUT == "table" else d.mean()
+    return np.clip(d - base, -1, 1).astype(np.float32)
+
+
 def view(sample: Sample, aug: Augment, rng: np.random.Generator):
     """(input (1, 224, 224) float32, targets (4, 224, 224) float32) of one random view."""
     d, rects = view_rects(sample, aug, rng)
@@ -197,7 +235,7 @@ def view_rects(sample: Sample, aug: Augment, rng: np.random.Generator):
     )
     if aug.noise > 0:
         d = d + rng.normal(0, rng.uniform(0, aug.noise), d.shape).astype(np.float32)
-    d = np.clip(d - d.mean(), -1, 1).astype(np.float32)
+    d = normalise(d)
     pts = sample.rects[..., ::-1].reshape(-1, 2).astype(np.float64)  # (x, y)
     pts = pts @ m[:, :2].T + m[:, 2]
     rects = pts[:, ::-1].reshape(-1, 4, 2).astype(np.float32)

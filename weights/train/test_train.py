@@ -283,3 +283,25 @@ def test_loss_skips_cos_and_sin_on_ambiguous_pixels_only():
     assert train.loss_fn(moved, tgt) != train.loss_fn(base, tgt)
     moved[1][0, 0, 10, 10] = -5.0  # and one background pixel, which is still scored
     assert train.loss_fn(moved, tgt, ambiguous=amb) != train.loss_fn(base, tgt, ambiguous=amb)
+
+
+def test_table_surface_recovers_a_curved_table_under_objects():
+    """`data.table_surface` fits the table, not the objects on it: on a quadratic table
+    with a 3 cm box over an eighth of the view the box stands 3 cm above the surface and the
+    table 0 (a plane fit would leave the curvature, the mean would leave the whole tilt)."""
+    r, c = np.mgrid[0:data.OUT, 0:data.OUT] / data.OUT
+    table = 0.9 + 0.2 * r - 0.05 * c + 0.03 * r * r + 0.01 * r * c
+    d = table.copy()
+    box = (slice(80, 170), slice(60, 130))
+    d[box] -= 0.03
+    surface = data.table_surface(d.astype(np.float32))
+    assert np.abs(surface - table).max() < 1e-5
+    old, data.INPUT = data.INPUT, "table"
+    try:
+        x = data.normalise(d.astype(np.float32))
+    finally:
+        data.INPUT = old
+    on_box = np.zeros(x.shape, bool)
+    on_box[box] = True
+    assert np.abs(x[on_box] + 0.03).max() < 1e-5
+    assert np.abs(x[~on_box]).max() < 1e-5

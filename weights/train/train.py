@@ -187,6 +187,9 @@ def parser() -> argparse.ArgumentParser:
                    help="training images scored at each evaluation (training-set fit)")
     p.add_argument("--bf16", action="store_true",
                    help="bfloat16 autocast for the forward pass (weights and optimiser stay f32)")
+    p.add_argument("--input", choices=("mean", "table"), default="mean",
+                   help="network input: mean, clip(d - mean, -1, 1) (the reference); table, "
+                   "clip(d - table surface, -1, 1) (data.table_surface)")
     p.add_argument("--log-every", type=int, default=25)
     p.add_argument("--ckpt-every", type=int, default=200)
     p.add_argument("--eval-every", type=int, default=500)
@@ -196,12 +199,13 @@ def parser() -> argparse.ArgumentParser:
 RESUME_KEYS = ("embed", "fold", "sim_scenes", "sim_seed", "sim_fraction", "steps", "batch",
                "lr", "min_lr_ratio", "warmup", "weight_decay", "zoom", "shift", "noise", "seed",
                "bf16", "input_scale", "shuffle", "angle_weight", "no_rotate", "grasp_loss",
-               "quarter_turns", "init")
+               "quarter_turns", "init", "input")
 
 
 def run(args) -> dict:
     """Trains to `args.steps` (resuming), returns the final held-out evaluation (or {})."""
     torch.set_num_threads(args.threads)
+    data.INPUT = args.input
     args.out.mkdir(parents=True, exist_ok=True)
     all_ids = sorted(s.id for s in data.load_dir(args.cornell))
     held = folds(all_ids, args.fold) if args.fold >= 0 else []
@@ -225,7 +229,7 @@ def run(args) -> dict:
         ck = torch.load(last, map_location="cpu", weights_only=False)
         for k, default in (("input_scale", 1.0), ("shuffle", False), ("angle_weight", 1.0),
                            ("no_rotate", False), ("grasp_loss", "map"),
-                           ("quarter_turns", False), ("init", None)):
+                           ("quarter_turns", False), ("init", None), ("input", "mean")):
             ck["config"].setdefault(k, default)  # written before these options existed
         if ck["config"] != config:
             diff = {k: (ck["config"].get(k), v) for k, v in config.items() if ck["config"].get(k) != v}
