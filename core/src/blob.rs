@@ -5,16 +5,19 @@
 //! | bytes | content |
 //! |---|---|
 //! | `0..4` | magic `b"TFG\0"` |
-//! | `4..6` | format version ([`FORMAT_VERSION`]; version 1 is read too) |
+//! | `4..6` | format version ([`FORMAT_VERSION`]; versions 1 and 2 are read too) |
 //! | `6..8` | reserved, zero |
 //! | `8..12` | `n`, length of the postcard-encoded header |
 //! | `12..12+n` | [`Header`], then `header.tensor_count` [`TensorEntry`] records, postcard |
 //!
 //! The header's postcard encoding is the [`ModelConfig`] fields in declaration
-//! order (without `expand_layout`), then in version 2 the PatchExpand layout as
-//! one byte ([`ExpandLayout::byte`]), then precision, activation scales and
-//! tensor count. Version 1 has no layout byte: its blobs are of the
-//! [`ExpandLayout::Reference`] layout, and they load unchanged.
+//! order (without `expand_layout` and `depth_norm`), then from version 2 the
+//! PatchExpand layout as one byte ([`ExpandLayout::byte`]), from version 3 the
+//! depth normalisation as one byte ([`DepthNorm::byte`]), then precision,
+//! activation scales and tensor count. Version 1 has no layout byte: its blobs
+//! are of the [`ExpandLayout::Reference`] layout; versions 1 and 2 have no
+//! normalisation byte: their blobs normalise by [`DepthNorm::Mean`]. They load
+//! unchanged.
 //! | padding | zeros up to a multiple of [`DATA_ALIGN`] |
 //! | data | each tensor at a [`DATA_ALIGN`]-aligned offset, in the order the network reads them |
 //! | last 4 | CRC-32 (ISO-HDLC, as zlib's) of every byte before it |
@@ -27,17 +30,20 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ConfigError, ExpandLayout, ModelConfig};
+use crate::config::{ConfigError, DepthNorm, ExpandLayout, ModelConfig};
 use crate::network::TensorName;
 use crate::points::POINT_COUNT;
 
 /// First four bytes of every blob.
 pub const MAGIC: [u8; 4] = *b"TFG\0";
-/// The format version this crate writes (it reads this one and
-/// [`FORMAT_VERSION_1`]).
-pub const FORMAT_VERSION: u16 = 2;
+/// The format version this crate writes (it reads this one,
+/// [`FORMAT_VERSION_2`] and [`FORMAT_VERSION_1`]).
+pub const FORMAT_VERSION: u16 = 3;
+/// The format before the depth normalisation was recorded: read as
+/// [`DepthNorm::Mean`].
+pub const FORMAT_VERSION_2: u16 = 2;
 /// The format before the PatchExpand layout was recorded: read as
-/// [`ExpandLayout::Reference`].
+/// [`ExpandLayout::Reference`] and [`DepthNorm::Mean`].
 pub const FORMAT_VERSION_1: u16 = 1;
 /// Alignment of every tensor's data, relative to the start of the blob.
 pub const DATA_ALIGN: usize = 64;
@@ -146,7 +152,7 @@ pub fn encode_pairs(values: &[i8], cols: usize, out: &mut [u8]) -> Result<(), Pa
 
 /// The fixed part of the header (encoded as [`FORMAT_VERSION`] encodes it).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(into = "wire::HeaderV2", try_from = "wire::HeaderV2")]
+#[serde(into = "wire::HeaderV3", try_from = "wire::HeaderV3")]
 pub struct Header {
     /// The network's architecture.
     pub config: ModelConfig,
@@ -235,6 +241,9 @@ pub enum BlobError {
     /// The header records a PatchExpand layout byte this build does not know
     /// (see [`ExpandLayout`]).
     UnknownExpandLayout(u8),
+    /// The header names a depth normalisation this build does not know
+    /// (see [`DepthNorm`]).
+    UnknownDepthNorm(u8),
     /// A [`DType::I8Pairs`] matrix whose rows are odd or longer than
     /// [`PAIRS_MAX_COLS`].
     PairedRows {
@@ -253,7 +262,7 @@ impl core::fmt::Display for BlobError {
             Self::UnsupportedVersion(v) => write!(
                 f,
                 "blob format version {v} is not supported (this build reads versions \
-                 {FORMAT_VERSION_1} and {FORMAT_VERSION})"
+                 {FORMAT_VERSION_1} to {FORMAT_VERSION})"
             ),
             Self::ChecksumMismatch => f.write_str("blob checksum mismatch: the file is corrupt"),
             Self::MalformedHeader => f.write_str("blob header does not decode"),
@@ -293,6 +302,11 @@ impl core::fmt::Display for BlobError {
                 "blob records PatchExpand layout {b}, which this build does not run \
                  (0 reference, 1 pixel shuffle)"
             ),
+            Self::UnknownDepthNorm(b) => write!(
+                f,
+                "blob records depth normalisation {b}, which this build does not run \
+                 (0 mean, 1 table surface)"
+            ),
             Self::PairedRows { name, cols } => write!(
                 f,
                 "tensor {name} stores int8 pairs in rows of {cols}, which pairs cannot hold \
@@ -331,7 +345,7 @@ impl<'a> Blob<'a> {
             return Err(BlobError::BadMagic);
         }
         let version = u16::from_le_bytes([bytes[4], bytes[5]]);
-        if version != FORMAT_VERSION && version != FORMAT_VERSION_1 {
+        if !(FORMAT_VERSION_1..=FORMAT_VERSION).contains(&version) {
             return Err(BlobError::UnsupportedVersion(version));
         }
         let header_len = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize;
@@ -624,10 +638,14 @@ const fn align_up(x: usize) -> usize {
 mod wire {
     use serde::{Deserialize, Serialize};
 
-    use super::{BlobError, ExpandLayout, Header, ModelConfig, Precision, FORMAT_VERSION_1};
+    use super::{
+        BlobError, DepthNorm, ExpandLayout, Header, ModelConfig, Precision, FORMAT_VERSION_1,
+        FORMAT_VERSION_2,
+    };
     use crate::points::POINT_COUNT;
 
-    /// [`ModelConfig`] without the layout, as both versions encode it.
+    /// [`ModelConfig`] without the layout and the normalisation, as every
+    /// version encodes it.
     #[derive(Clone, Copy, Serialize, Deserialize)]
     pub(super) struct Config {
         in_chans: u8,
@@ -642,7 +660,7 @@ mod wire {
     }
 
     impl Config {
-        fn with_layout(self, expand_layout: ExpandLayout) -> ModelConfig {
+        fn with(self, expand_layout: ExpandLayout, depth_norm: DepthNorm) -> ModelConfig {
             ModelConfig {
                 in_chans: self.in_chans,
                 embed_dim: self.embed_dim,
@@ -654,6 +672,7 @@ mod wire {
                 mlp_ratio: self.mlp_ratio,
                 layernorm_eps: self.layernorm_eps,
                 expand_layout,
+                depth_norm,
             }
         }
     }
@@ -674,9 +693,9 @@ mod wire {
         }
     }
 
-    /// Version 1: no layout byte.
+    /// Version 1: no layout byte, no normalisation byte.
     #[derive(Deserialize)]
-    pub(super) struct HeaderV1 {
+    struct HeaderV1 {
         config: Config,
         precision: Precision,
         activation_scales: heapless::Vec<f32, POINT_COUNT>,
@@ -684,8 +703,8 @@ mod wire {
     }
 
     /// Version 2: the layout byte after the configuration.
-    #[derive(Clone, Serialize, Deserialize)]
-    pub(super) struct HeaderV2 {
+    #[derive(Deserialize)]
+    struct HeaderV2 {
         config: Config,
         expand_layout: u8,
         precision: Precision,
@@ -693,11 +712,23 @@ mod wire {
         tensor_count: u32,
     }
 
-    impl From<Header> for HeaderV2 {
+    /// Version 3: the layout byte, then the normalisation byte.
+    #[derive(Clone, Serialize, Deserialize)]
+    pub(super) struct HeaderV3 {
+        config: Config,
+        expand_layout: u8,
+        depth_norm: u8,
+        precision: Precision,
+        activation_scales: heapless::Vec<f32, POINT_COUNT>,
+        tensor_count: u32,
+    }
+
+    impl From<Header> for HeaderV3 {
         fn from(h: Header) -> Self {
             Self {
                 config: h.config.into(),
                 expand_layout: h.config.expand_layout.byte(),
+                depth_norm: h.config.depth_norm.byte(),
                 precision: h.precision,
                 activation_scales: h.activation_scales,
                 tensor_count: h.tensor_count,
@@ -705,14 +736,16 @@ mod wire {
         }
     }
 
-    impl TryFrom<HeaderV2> for Header {
+    impl TryFrom<HeaderV3> for Header {
         type Error = BlobError;
 
-        fn try_from(h: HeaderV2) -> Result<Self, BlobError> {
+        fn try_from(h: HeaderV3) -> Result<Self, BlobError> {
             let layout = ExpandLayout::from_byte(h.expand_layout)
                 .ok_or(BlobError::UnknownExpandLayout(h.expand_layout))?;
+            let norm = DepthNorm::from_byte(h.depth_norm)
+                .ok_or(BlobError::UnknownDepthNorm(h.depth_norm))?;
             Ok(Self {
-                config: h.config.with_layout(layout),
+                config: h.config.with(layout, norm),
                 precision: h.precision,
                 activation_scales: h.activation_scales,
                 tensor_count: h.tensor_count,
@@ -720,20 +753,32 @@ mod wire {
         }
     }
 
-    /// The header of a blob of format `version` (1 or 2) and the bytes after it.
+    /// The header of a blob of format `version` (1 to 3) and the bytes after it.
     pub(super) fn decode(version: u16, bytes: &[u8]) -> Result<(Header, &[u8]), BlobError> {
         let malformed = |_| BlobError::MalformedHeader;
         if version == FORMAT_VERSION_1 {
             let (h, rest) = postcard::take_from_bytes::<HeaderV1>(bytes).map_err(malformed)?;
             let header = Header {
-                config: h.config.with_layout(ExpandLayout::Reference),
+                config: h.config.with(ExpandLayout::Reference, DepthNorm::Mean),
                 precision: h.precision,
                 activation_scales: h.activation_scales,
                 tensor_count: h.tensor_count,
             };
             return Ok((header, rest));
         }
-        let (h, rest) = postcard::take_from_bytes::<HeaderV2>(bytes).map_err(malformed)?;
+        if version == FORMAT_VERSION_2 {
+            let (h, rest) = postcard::take_from_bytes::<HeaderV2>(bytes).map_err(malformed)?;
+            let header = Header::try_from(HeaderV3 {
+                config: h.config,
+                expand_layout: h.expand_layout,
+                depth_norm: DepthNorm::Mean.byte(),
+                precision: h.precision,
+                activation_scales: h.activation_scales,
+                tensor_count: h.tensor_count,
+            })?;
+            return Ok((header, rest));
+        }
+        let (h, rest) = postcard::take_from_bytes::<HeaderV3>(bytes).map_err(malformed)?;
         Ok((Header::try_from(h)?, rest))
     }
 }

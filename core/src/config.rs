@@ -77,10 +77,42 @@ impl ExpandLayout {
     }
 }
 
+/// How the depth channel is made relative before the network sees it (see
+/// [`crate::preprocess::prepare_depth`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[repr(u8)]
+pub enum DepthNorm {
+    /// The reference: the crop's mean depth is subtracted.
+    #[default]
+    Mean = 0,
+    /// The table's surface is subtracted: a quadratic in the pixel coordinates
+    /// fitted to the crop without what stands on the table
+    /// ([`crate::preprocess::table_surface`]), as `--input table` trains
+    /// (`weights/train/data.py`).
+    TableSurface = 1,
+}
+
+impl DepthNorm {
+    /// The normalisation a blob records as `byte`, if this build knows it.
+    pub const fn from_byte(byte: u8) -> Option<Self> {
+        match byte {
+            0 => Some(Self::Mean),
+            1 => Some(Self::TableSurface),
+            _ => None,
+        }
+    }
+
+    /// The byte a blob records for this normalisation.
+    pub const fn byte(self) -> u8 {
+        self as u8
+    }
+}
+
 /// Architecture of a TF-Grasp network, as stored in a weight blob.
 ///
-/// Only the input channels, the embedding width and the PatchExpand layout
-/// vary; the rest of the family (224x224 input, patch 4, window 7, depths
+/// Only the input channels, the embedding width, the PatchExpand layout and
+/// the depth normalisation vary; the rest of the family (224x224 input, patch 4, window 7, depths
 /// `[2,2,2,2]`, heads `[1,2,4,8]`, MLP ratio 4 with ReLU) is fixed and
 /// recorded here so that a blob of another architecture is rejected rather
 /// than misread.
@@ -107,6 +139,8 @@ pub struct ModelConfig {
     pub layernorm_eps: f32,
     /// Where the PatchExpands put their outputs.
     pub expand_layout: ExpandLayout,
+    /// How the depth channel is normalised.
+    pub depth_norm: DepthNorm,
 }
 
 /// Why a [`ModelConfig`] is not one the engine runs.
@@ -158,6 +192,7 @@ impl ModelConfig {
             mlp_ratio: MLP_RATIO as u8,
             layernorm_eps: 1e-5,
             expand_layout: ExpandLayout::Reference,
+            depth_norm: DepthNorm::Mean,
         }
     }
 
@@ -165,6 +200,14 @@ impl ModelConfig {
     pub const fn with_expand_layout(self, layout: ExpandLayout) -> Self {
         Self {
             expand_layout: layout,
+            ..self
+        }
+    }
+
+    /// The same network with depth normalisation `norm`.
+    pub const fn with_depth_norm(self, norm: DepthNorm) -> Self {
+        Self {
+            depth_norm: norm,
             ..self
         }
     }
@@ -252,6 +295,14 @@ mod tests {
         let mut deep = ModelConfig::DEPTH_C48;
         deep.depths = [2, 2, 6, 2];
         assert_eq!(deep.validate(), Err(ConfigError::Architecture("depths")));
+    }
+
+    #[test]
+    fn depth_norms_round_trip_their_bytes() {
+        for norm in [DepthNorm::Mean, DepthNorm::TableSurface] {
+            assert_eq!(DepthNorm::from_byte(norm.byte()), Some(norm));
+        }
+        assert_eq!(DepthNorm::from_byte(2), None);
     }
 
     #[test]

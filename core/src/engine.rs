@@ -317,7 +317,8 @@ impl<'m, 'a> Engine<'m, 'a> {
         Ok(())
     }
 
-    /// Crops, fills holes in and normalises a depth frame into input channel 0.
+    /// Crops, fills holes in and normalises a depth frame (as the model's
+    /// [`crate::config::DepthNorm`] says) into input channel 0.
     pub fn prepare_depth(
         &mut self,
         frame: &DepthFrame<'_>,
@@ -328,7 +329,8 @@ impl<'m, 'a> Engine<'m, 'a> {
         }
         let [plane] = carve(self.arena, [self.plan.prepare]);
         let plane: &mut [f32] = &mut typed(plane)[..MAP_PIXELS];
-        let stats = preprocess::prepare_depth(frame, crop, plane)?;
+        let norm = self.model.config().depth_norm;
+        let stats = preprocess::prepare_depth(frame, crop, norm, plane)?;
         self.with_prepared(0, 1)?;
         self.channels_ready |= 1;
         Ok(stats)

@@ -87,8 +87,9 @@ pub mod plan;
 pub mod points;
 pub mod postprocess;
 pub mod preprocess;
+pub mod table;
 
 pub use blob::{BlobError, Precision};
-pub use config::{ExpandLayout, ModelConfig};
+pub use config::{DepthNorm, ExpandLayout, ModelConfig};
 pub use engine::{Engine, EngineError, Model, Plane};
 pub use grasp::Grasp;

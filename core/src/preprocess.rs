@@ -12,7 +12,8 @@
 //!
 //! Everything here works in the caller's buffers: no allocation, no scratch plane.
 
-use crate::config::{IMAGE_SIZE, MAP_PIXELS};
+use crate::config::{DepthNorm, IMAGE_SIZE, MAP_PIXELS};
+use crate::table::TableSurface;
 
 /// Side of the crop window (the network input side).
 const SIDE: usize = IMAGE_SIZE;
@@ -323,8 +324,10 @@ impl Crop {
     }
 }
 
-/// Crops `frame` at `crop`, fills its holes and normalises it as the reference does:
-/// `clip(d - mean(d over the crop), -1, 1)` with `d` in metres. `out` receives the
+/// Crops `frame` at `crop`, fills its holes and normalises it by `norm`: as the
+/// reference does, `clip(d - mean(d over the crop), -1, 1)` with `d` in metres
+/// ([`DepthNorm::Mean`]), or `clip(d - table, -1, 1)` with the table's fitted
+/// surface ([`DepthNorm::TableSurface`], see [`crate::table`]). `out` receives the
 /// 224x224 plane row-major (`out.len() == 224 * 224`).
 ///
 /// Holes are NaN, infinite and zero pixels of a [`DepthFrame::Metres`] frame and zero
@@ -355,11 +358,12 @@ impl Crop {
 /// isophote direction), so filled pixels differ from an OpenCV-inpainted frame.
 /// Only pixels inside the crop are used as sources.
 ///
-/// Returns how many pixels were filled and the mean that was subtracted; an all-hole
-/// crop is [`PreprocessError::NoValidDepth`].
+/// Returns how many pixels were filled and the mean of what was subtracted; an
+/// all-hole crop is [`PreprocessError::NoValidDepth`].
 pub fn prepare_depth(
     frame: &DepthFrame<'_>,
     crop: Crop,
+    norm: DepthNorm,
     out: &mut [f32],
 ) -> Result<HoleStats, PreprocessError> {
     let (width, height) = (frame.width(), frame.height());
@@ -391,6 +395,26 @@ pub fn prepare_depth(
         fill_holes(out, &mask);
     }
 
+    let mean = normalise_depth(out, norm)?;
+    Ok(HoleStats {
+        filled: holes,
+        mean,
+    })
+}
+
+/// Normalises a 224x224 depth plane in metres (all values finite) in place by
+/// `norm`, the last step of [`prepare_depth`]; returns the mean of what was
+/// subtracted.
+pub fn normalise_depth(plane: &mut [f32], norm: DepthNorm) -> Result<f32, PreprocessError> {
+    check_out(MAP_PIXELS, plane.len())?;
+    match norm {
+        DepthNorm::Mean => Ok(subtract_mean(plane)),
+        DepthNorm::TableSurface => subtract_table(plane),
+    }
+}
+
+/// `clip(d - mean(d), -1, 1)` in place; returns the mean.
+fn subtract_mean(out: &mut [f32]) -> f32 {
     // Mean in f64: exact enough to match numpy's float32 pairwise mean and immune to
     // overflow for any finite f32 input.
     let sum: f64 = out.iter().map(|&d| d as f64).sum();
@@ -399,10 +423,27 @@ pub fn prepare_depth(
         // Both finite, so the difference is never NaN (it may be ±inf, clipped to ±1).
         *o = (*o - mean).clamp(-1.0, 1.0);
     }
-    Ok(HoleStats {
-        filled: holes,
-        mean,
-    })
+    mean
+}
+
+/// `clip(d - table, -1, 1)` in place, the difference taken in f64 as numpy takes
+/// it (float32 depth minus a float64 surface); returns the surface's mean.
+fn subtract_table(out: &mut [f32]) -> Result<f32, PreprocessError> {
+    let table = TableSurface::fit(out).ok_or(PreprocessError::OutputLength {
+        expected: MAP_PIXELS,
+        found: out.len(),
+    })?;
+    let mut sum = 0.0f64;
+    for (r, row) in out.chunks_exact_mut(SIDE).enumerate() {
+        for (c, o) in row.iter_mut().enumerate() {
+            let base = table.at(r, c);
+            sum += base;
+            // A finite f32 minus a surface fitted to finite f32s: never NaN (an
+            // infinite surface from huge depths gives ±inf, clipped to ±1).
+            *o = (f64::from(*o) - base).clamp(-1.0, 1.0) as f32;
+        }
+    }
+    Ok((sum / MAP_PIXELS as f64) as f32)
 }
 
 /// Fills the NaN pixels of the 224x224 crop in `out` (see [`prepare_depth`]),
@@ -617,7 +658,7 @@ mod tests {
             width: w,
             height: h,
         };
-        let stats = prepare_depth(&frame, crop, &mut out).unwrap();
+        let stats = prepare_depth(&frame, crop, DepthNorm::Mean, &mut out).unwrap();
         assert_eq!(stats.filled, 0);
         let mean: f64 = (0..224)
             .flat_map(|r| (0..224).map(move |c| (r, c)))
@@ -636,7 +677,7 @@ mod tests {
             width: w,
             height: h,
         };
-        prepare_depth(&frame, Crop { top: 0, left: 0 }, &mut out).unwrap();
+        prepare_depth(&frame, Crop { top: 0, left: 0 }, DepthNorm::Mean, &mut out).unwrap();
         assert_eq!(out[0], -1.0);
         assert_eq!(out[223], 1.0);
     }
@@ -655,6 +696,7 @@ mod tests {
                 height: h,
             },
             crop,
+            DepthNorm::Mean,
             &mut a,
         )
         .unwrap();
@@ -665,6 +707,7 @@ mod tests {
                 height: h,
             },
             crop,
+            DepthNorm::Mean,
             &mut b,
         )
         .unwrap();
@@ -799,7 +842,7 @@ mod tests {
             let mut want = vec![0f32; MAP_PIXELS];
             fill_by_full_scans(&frame, crop, &mut want);
             let mut got = vec![0f32; MAP_PIXELS];
-            let stats = prepare_depth(&frame, crop, &mut got).unwrap();
+            let stats = prepare_depth(&frame, crop, DepthNorm::Mean, &mut got).unwrap();
             assert!(stats.filled > 0);
             let sum: f64 = want.iter().map(|&d| d as f64).sum();
             let mean = (sum / MAP_PIXELS as f64) as f32;
@@ -834,7 +877,7 @@ mod tests {
             width: w,
             height: h,
         };
-        let stats = prepare_depth(&frame, crop, &mut out).unwrap();
+        let stats = prepare_depth(&frame, crop, DepthNorm::Mean, &mut out).unwrap();
         assert_eq!(stats.filled, 30 * 40 + 224 + 2 + 1);
         // The ramp is harmonic, so the fill should nearly reproduce it.
         let mut worst = 0f32;
@@ -870,7 +913,8 @@ mod tests {
             width: 224,
             height: 224,
         };
-        let stats = prepare_depth(&frame, Crop { top: 0, left: 0 }, &mut out).unwrap();
+        let stats =
+            prepare_depth(&frame, Crop { top: 0, left: 0 }, DepthNorm::Mean, &mut out).unwrap();
         assert_eq!(stats.filled, (224usize * 224).div_ceil(7));
         assert!((stats.mean - 0.8).abs() < 1e-6);
         assert!(out.iter().all(|v| v.abs() < 1e-6));
@@ -886,7 +930,8 @@ mod tests {
             height: 224,
         };
         let mut out = vec![1f32; MAP_PIXELS];
-        let stats = prepare_depth(&frame, Crop { top: 0, left: 0 }, &mut out).unwrap();
+        let stats =
+            prepare_depth(&frame, Crop { top: 0, left: 0 }, DepthNorm::Mean, &mut out).unwrap();
         assert_eq!(stats.filled, 224 * 224 - 1);
         assert!((stats.mean - 0.7).abs() < 1e-6);
         assert!(out.iter().all(|v| v.abs() < 1e-6));
@@ -908,7 +953,8 @@ mod tests {
             height: 224,
         };
         let mut out = vec![0f32; MAP_PIXELS];
-        let stats = prepare_depth(&frame, Crop { top: 0, left: 0 }, &mut out).unwrap();
+        let stats =
+            prepare_depth(&frame, Crop { top: 0, left: 0 }, DepthNorm::Mean, &mut out).unwrap();
         assert!(stats.mean.is_finite());
         assert!(out.iter().all(|v| (-1.0..=1.0).contains(v)));
     }
@@ -925,7 +971,7 @@ mod tests {
             height: 230,
         };
         assert_eq!(
-            prepare_depth(&frame, Crop { top: 6, left: 76 }, &mut out),
+            prepare_depth(&frame, Crop { top: 6, left: 76 }, DepthNorm::Mean, &mut out),
             Err(PreprocessError::NoValidDepth)
         );
         let zeros = vec![0u16; 224 * 224];
@@ -935,7 +981,7 @@ mod tests {
             height: 224,
         };
         assert_eq!(
-            prepare_depth(&frame, Crop { top: 0, left: 0 }, &mut out),
+            prepare_depth(&frame, Crop { top: 0, left: 0 }, DepthNorm::Mean, &mut out),
             Err(PreprocessError::NoValidDepth)
         );
     }
@@ -951,28 +997,33 @@ mod tests {
             height,
         };
         assert_eq!(
-            prepare_depth(&f(&data, 224, 223), c0, &mut out),
+            prepare_depth(&f(&data, 224, 223), c0, DepthNorm::Mean, &mut out),
             Err(PreprocessError::FrameTooSmall {
                 width: 224,
                 height: 223
             })
         );
         assert_eq!(
-            prepare_depth(&f(&data, 225, 224), c0, &mut out),
+            prepare_depth(&f(&data, 225, 224), c0, DepthNorm::Mean, &mut out),
             Err(PreprocessError::DataLength {
                 expected: 225 * 224,
                 found: 224 * 224
             })
         );
         assert_eq!(
-            prepare_depth(&f(&data, usize::MAX, 300), c0, &mut out),
+            prepare_depth(&f(&data, usize::MAX, 300), c0, DepthNorm::Mean, &mut out),
             Err(PreprocessError::SizeOverflow {
                 width: usize::MAX,
                 height: 300
             })
         );
         assert!(matches!(
-            prepare_depth(&f(&data, 224, 224), Crop { top: 1, left: 0 }, &mut out),
+            prepare_depth(
+                &f(&data, 224, 224),
+                Crop { top: 1, left: 0 },
+                DepthNorm::Mean,
+                &mut out
+            ),
             Err(PreprocessError::CropOutOfBounds { .. })
         ));
         assert!(matches!(
@@ -982,12 +1033,13 @@ mod tests {
                     top: 0,
                     left: usize::MAX
                 },
+                DepthNorm::Mean,
                 &mut out
             ),
             Err(PreprocessError::CropOutOfBounds { .. })
         ));
         assert_eq!(
-            prepare_depth(&f(&data, 224, 224), c0, &mut out[1..]),
+            prepare_depth(&f(&data, 224, 224), c0, DepthNorm::Mean, &mut out[1..]),
             Err(PreprocessError::OutputLength {
                 expected: MAP_PIXELS,
                 found: MAP_PIXELS - 1

@@ -14,7 +14,8 @@ use std::path::PathBuf;
 
 use tfgrasp_core::blob::{
     encode_pairs, encoded_len, write_blob, BlobError, DType, Header, Precision, TensorData,
-    TensorEntry, BASE_ALIGN, DATA_ALIGN, FORMAT_VERSION, FORMAT_VERSION_1, MAGIC, MAX_HEADER_LEN,
+    TensorEntry, BASE_ALIGN, DATA_ALIGN, FORMAT_VERSION, FORMAT_VERSION_1, FORMAT_VERSION_2, MAGIC,
+    MAX_HEADER_LEN,
 };
 use tfgrasp_core::config::{ConfigError, ModelConfig, MAP_PIXELS};
 use tfgrasp_core::kernels::{Kernels, PanelGroup};
@@ -22,7 +23,7 @@ use tfgrasp_core::network::{tensor_specs, BlockPart, Module, Param, TensorName};
 use tfgrasp_core::points::{Stage, POINT_COUNT};
 use tfgrasp_core::postprocess::PostParams;
 use tfgrasp_core::preprocess::{Crop, DepthFrame, PreprocessError, RgbFrame};
-use tfgrasp_core::{Engine, EngineError, ExpandLayout, Model, Plane};
+use tfgrasp_core::{DepthNorm, Engine, EngineError, ExpandLayout, Model, Plane};
 
 const CRC32: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
@@ -193,18 +194,36 @@ impl Parts {
         self.encode_with(FORMAT_VERSION_1, &head[..n])
     }
 
-    /// Encodes as version 2 with the layout byte `layout`, known or not.
-    fn encode_layout_byte(&self, layout: u8) -> AlignedBytes {
+    /// Encodes as version 2, whose header has the layout byte but no depth
+    /// normalisation byte.
+    fn encode_v2(&self) -> AlignedBytes {
         let h = &self.header;
         let v2 = (
             config_fields(&h.config),
-            layout,
+            h.config.expand_layout.byte(),
             h.precision,
             &h.activation_scales,
             h.tensor_count,
         );
         let mut head = vec![0u8; 64 * 1024];
         let n = postcard::to_slice(&v2, &mut head).unwrap().len();
+        self.encode_with(FORMAT_VERSION_2, &head[..n])
+    }
+
+    /// Encodes as the current version with the layout byte `layout` and the
+    /// depth normalisation byte `norm`, known or not.
+    fn encode_bytes(&self, layout: u8, norm: u8) -> AlignedBytes {
+        let h = &self.header;
+        let v3 = (
+            config_fields(&h.config),
+            layout,
+            norm,
+            h.precision,
+            &h.activation_scales,
+            h.tensor_count,
+        );
+        let mut head = vec![0u8; 64 * 1024];
+        let n = postcard::to_slice(&v3, &mut head).unwrap().len();
         self.encode_with(FORMAT_VERSION, &head[..n])
     }
 
@@ -236,7 +255,8 @@ impl Parts {
     }
 }
 
-/// The configuration's fields as both format versions encode them (without the layout).
+/// The configuration's fields as every format version encodes them (without the
+/// layout and the depth normalisation).
 #[allow(clippy::type_complexity)]
 fn config_fields(c: &ModelConfig) -> (u8, u16, [u8; 4], [u8; 4], u8, u8, u16, u8, f32) {
     (
@@ -449,7 +469,7 @@ fn wrong_magic() {
 #[test]
 fn unknown_version() {
     let good = Parts::new(TINY, Precision::F32).encode();
-    for version in [0u16, 3, 0x0100, u16::MAX] {
+    for version in [0u16, FORMAT_VERSION + 1, 0x0100, u16::MAX] {
         let mut bytes = AlignedBytes::from_slice(good.bytes());
         bytes.bytes_mut()[4..6].copy_from_slice(&version.to_le_bytes());
         bytes.reseal();
@@ -478,22 +498,28 @@ fn planes(model: &Model<'_>) -> Vec<f32> {
     out
 }
 
-/// Version-1 blobs (the shipped `weights/*.tfg`) have no layout byte: they load
-/// as the reference layout and run exactly as the same weights written as version 2.
+/// Version-1 blobs have no layout byte, version-2 blobs (the shipped
+/// `weights/*.tfg`) no depth normalisation byte: they load as the reference
+/// layout and the mean normalisation, and run exactly as the same weights
+/// written as the current version.
 #[test]
-fn version_1_blobs_load_as_the_reference_layout() {
+fn older_versions_load_as_the_reference_layout_and_mean_normalisation() {
+    let version = |b: &AlignedBytes| u16::from_le_bytes([b.bytes()[4], b.bytes()[5]]);
     for precision in [Precision::F32, Precision::F16, Precision::Int8] {
         let parts = Parts::new(TINY, precision);
-        let (v1, v2) = (parts.encode_v1(), parts.encode());
-        assert_eq!(u16::from_le_bytes([v1.bytes()[4], v1.bytes()[5]]), 1);
-        assert_eq!(u16::from_le_bytes([v2.bytes()[4], v2.bytes()[5]]), 2);
-        let (m1, m2) = (load(&v1).unwrap(), load(&v2).unwrap());
-        assert_eq!(*m1.config(), TINY, "{precision:?}");
+        let (v1, v2, v3) = (parts.encode_v1(), parts.encode_v2(), parts.encode());
+        assert_eq!([version(&v1), version(&v2), version(&v3)], [1, 2, 3]);
+        let (m1, m2, m3) = (load(&v1).unwrap(), load(&v2).unwrap(), load(&v3).unwrap());
+        for m in [&m1, &m2, &m3] {
+            assert_eq!(*m.config(), TINY, "{precision:?}");
+        }
         assert_eq!(m1.config().expand_layout, ExpandLayout::Reference);
+        assert_eq!(m2.config().depth_norm, DepthNorm::Mean);
         if precision == Precision::F16 {
             // The release build runs every precision; one forward pass suffices here.
-            let (a, b) = (planes(&m1), planes(&m2));
-            assert!(a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits()));
+            let (a, b, c) = (planes(&m1), planes(&m2), planes(&m3));
+            assert!(a.iter().zip(&c).all(|(x, y)| x.to_bits() == y.to_bits()));
+            assert!(b.iter().zip(&c).all(|(x, y)| x.to_bits() == y.to_bits()));
         }
     }
 }
@@ -507,7 +533,7 @@ fn expand_layout_is_recorded_and_unknown_layouts_are_refused() {
     let parts = Parts::new(shuffle, Precision::F32);
     let ours = parts.encode();
     assert_eq!(ours.bytes(), write_with_crate(&parts).bytes());
-    assert_eq!(ours.bytes(), parts.encode_layout_byte(1).bytes());
+    assert_eq!(ours.bytes(), parts.encode_bytes(1, 0).bytes());
     let model = load(&ours).unwrap();
     assert_eq!(*model.config(), shuffle);
     // Same weights, other layout: other maps.
@@ -515,12 +541,63 @@ fn expand_layout_is_recorded_and_unknown_layouts_are_refused() {
     let differ = a.iter().zip(&b).filter(|(x, y)| x != y).count();
     assert!(differ > MAP_PIXELS, "only {differ} values differ");
     for byte in [2u8, 7, 0xff] {
-        let err = load(&parts.encode_layout_byte(byte))
-            .map(|_| ())
-            .unwrap_err();
+        let err = load(&parts.encode_bytes(byte, 0)).map(|_| ()).unwrap_err();
         assert_eq!(err, BlobError::UnknownExpandLayout(byte));
         let msg = err.to_string();
         assert!(msg.contains(&format!("layout {byte}")), "{msg}");
+    }
+}
+
+/// The depth normalisation byte round-trips through the writer, the engine
+/// prepares depth by it (a tilted table with a box on it gives other maps under
+/// the two normalisations), and an unknown value is its own error.
+#[test]
+fn depth_norm_is_recorded_and_used_and_unknown_norms_are_refused() {
+    let table = TINY.with_depth_norm(DepthNorm::TableSurface);
+    let parts = Parts::new(table, Precision::F32);
+    let ours = parts.encode();
+    assert_eq!(ours.bytes(), write_with_crate(&parts).bytes());
+    assert_eq!(ours.bytes(), parts.encode_bytes(0, 1).bytes());
+    let model = load(&ours).unwrap();
+    assert_eq!(*model.config(), table);
+    let mean_blob = Parts::new(TINY, Precision::F32).encode();
+    let mean_model = load(&mean_blob).unwrap();
+    // A table 0.6 m away tilting 0.1 m across the frame, a 3 cm box on it.
+    let depth: Vec<f32> = (0..224 * 224)
+        .map(|i| {
+            let (r, c) = (i / 224, i % 224);
+            let on_box = (90..130).contains(&r) && (90..130).contains(&c);
+            0.6 + 0.1 * r as f32 / 224.0 - if on_box { 0.03 } else { 0.0 }
+        })
+        .collect();
+    let frame = DepthFrame::Metres {
+        data: &depth,
+        width: 224,
+        height: 224,
+    };
+    let quality = |model: &Model<'_>| {
+        let mut words = Vec::new();
+        let bytes = model.plan().arena_bytes();
+        let mut engine = Engine::new(model, arena(&mut words, bytes, 0)).unwrap();
+        let stats = engine
+            .prepare_depth(&frame, Crop { top: 0, left: 0 })
+            .unwrap();
+        engine.infer().unwrap();
+        let q: Vec<f32> = (0..MAP_PIXELS)
+            .map(|p| engine.map_value(Plane::Quality, p).unwrap())
+            .collect();
+        (stats.mean, q)
+    };
+    let ((mean_m, q_mean), (mean_t, q_table)) = (quality(&mean_model), quality(&model));
+    // Both subtract about the table's mean depth; only the shape differs.
+    assert!((mean_m - mean_t).abs() < 0.01, "{mean_m} vs {mean_t}");
+    let differ = q_mean.iter().zip(&q_table).filter(|(x, y)| x != y).count();
+    assert!(differ > MAP_PIXELS / 2, "only {differ} values differ");
+    for byte in [2u8, 7, 0xff] {
+        let err = load(&parts.encode_bytes(0, byte)).map(|_| ()).unwrap_err();
+        assert_eq!(err, BlobError::UnknownDepthNorm(byte));
+        let msg = err.to_string();
+        assert!(msg.contains(&format!("normalisation {byte}")), "{msg}");
     }
 }
 

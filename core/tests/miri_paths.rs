@@ -13,7 +13,7 @@ use tfgrasp_core::network::Matrix;
 use tfgrasp_core::plan::MemoryPlan;
 use tfgrasp_core::postprocess::{detect_grasps, PostParams};
 use tfgrasp_core::preprocess::{prepare_depth, Crop, DepthFrame, PreprocessError};
-use tfgrasp_core::{Model, ModelConfig, Precision};
+use tfgrasp_core::{DepthNorm, Model, ModelConfig, Precision};
 
 /// `len` bytes at a 16-byte aligned address, in `words`.
 fn aligned<'a>(words: &'a mut Vec<u128>, bytes: &[u8], skew: usize) -> &'a [u8] {
@@ -152,11 +152,11 @@ fn depth_preprocessing_fills_holes_and_checks_the_crop() {
         height: h,
     };
     let mut out = vec![0.0f32; MAP_PIXELS];
-    let stats = prepare_depth(&frame, Crop { top: 0, left: 3 }, &mut out).unwrap();
+    let stats = prepare_depth(&frame, Crop { top: 0, left: 3 }, DepthNorm::Mean, &mut out).unwrap();
     assert_eq!(stats.filled, 9);
     assert!(out.iter().all(|v| v.is_finite()));
     assert!(matches!(
-        prepare_depth(&frame, Crop { top: 1, left: 0 }, &mut out),
+        prepare_depth(&frame, Crop { top: 1, left: 0 }, DepthNorm::Mean, &mut out),
         Err(PreprocessError::CropOutOfBounds { .. })
     ));
 }

@@ -1,12 +1,22 @@
-//! `prepare_depth` / `prepare_rgb` against the reference's `input` tensors.
+//! `prepare_depth` / `prepare_rgb` against the reference's `input` tensors, and the
+//! table-surface normalisation against the trainer's.
 //!
 //! Needs the shared fixtures: `$TFGRASP_SHARED` or `<workspace>/../shared`. Fails (does
 //! not skip) when they are missing.
 
 use std::path::PathBuf;
 
-use tfgrasp_core::config::MAP_PIXELS;
+use tfgrasp_core::config::{IMAGE_SIZE, MAP_PIXELS};
 use tfgrasp_core::preprocess::{prepare_depth, prepare_rgb, Crop, DepthFrame, RgbFrame};
+use tfgrasp_core::table::TableSurface;
+use tfgrasp_core::DepthNorm;
+
+/// Largest difference allowed in the normalised input: numpy solves the least
+/// squares by SVD, the core by the normal equations, both in f64; what differs
+/// is far below an f32 step of the ~0.1 m values (~7e-9).
+const INPUT_TOLERANCE: f32 = 1e-6;
+/// Largest difference allowed in the surface's depth (metres).
+const SURFACE_TOLERANCE: f64 = 1e-7;
 
 fn shared() -> PathBuf {
     let p = std::env::var_os("TFGRASP_SHARED")
@@ -110,6 +120,7 @@ fn depth_and_rgb_match_the_reference_inputs() {
                     height: h,
                 },
                 crop,
+                DepthNorm::Mean,
                 &mut out,
             )
             .unwrap();
@@ -175,4 +186,88 @@ fn cornell_tiffs_have_no_holes() {
     println!("{files} tiffs, {holes} hole pixels");
     assert!(files > 0);
     assert_eq!(holes, 0);
+}
+
+/// `DepthNorm::TableSurface` against the trainer's `data.normalise` with the
+/// table-surface input (`weights/train/table_fixture.py` wrote the fixture from
+/// real Cornell crops): the engine prepares the input the networks were trained on.
+#[test]
+fn table_surface_input_matches_the_trainer() {
+    let fixture: serde_json::Value =
+        serde_json::from_str(include_str!("fixtures/table_surface.json")).expect("fixture parses");
+    let crops = fixture["crops"].as_array().expect("crops");
+    assert!(crops.len() >= 4);
+    let dir = shared().join("data/cornell/01");
+    for crop in crops {
+        let sample = crop["sample"].as_str().unwrap();
+        let at = |k: &str| crop[k].as_u64().unwrap() as usize;
+        let (top, left, step) = (at("top"), at("left"), at("step"));
+        let (depth, width, height) = load_depth(&dir.join(format!("{sample}d.tiff")));
+        let frame = DepthFrame::Metres {
+            data: &depth,
+            width,
+            height,
+        };
+        let mut out = vec![0f32; MAP_PIXELS];
+        let stats = prepare_depth(
+            &frame,
+            Crop { top, left },
+            DepthNorm::TableSurface,
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(
+            stats.filled, 0,
+            "{sample}: the fixture's crops have no holes"
+        );
+
+        let want: Vec<f32> = crop["input"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap() as f32)
+            .collect();
+        let got: Vec<f32> = (0..IMAGE_SIZE)
+            .step_by(step)
+            .flat_map(|r| (0..IMAGE_SIZE).step_by(step).map(move |c| (r, c)))
+            .map(|(r, c)| out[r * IMAGE_SIZE + c])
+            .collect();
+        assert_eq!(got.len(), want.len(), "{sample}");
+        let worst = got
+            .iter()
+            .zip(&want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        println!("{sample}: largest input difference {worst:e}");
+        assert!(worst <= INPUT_TOLERANCE, "{sample}: {worst}");
+        // The input is the objects' relief over the table: some of it stands
+        // clear of 0 (pcd0177's object, the flattest, rises 7 mm).
+        assert!(
+            want.iter().any(|v| v.abs() > 0.005),
+            "{sample}: a flat crop"
+        );
+        let mean = out.iter().map(|&v| v as f64).sum::<f64>() / MAP_PIXELS as f64;
+        let want_mean = crop["input_mean"].as_f64().unwrap();
+        assert!(
+            (mean - want_mean).abs() < 1e-6,
+            "{sample}: mean {mean} vs {want_mean}"
+        );
+
+        let raw: Vec<f32> = (0..MAP_PIXELS)
+            .map(|i| depth[(top + i / IMAGE_SIZE) * width + left + i % IMAGE_SIZE])
+            .collect();
+        let fit = TableSurface::fit(&raw).unwrap();
+        let last = IMAGE_SIZE - 1;
+        let corners = [(0, 0), (0, last), (last, 0), (last, last)];
+        for ((r, c), want) in corners
+            .iter()
+            .zip(crop["surface_corners"].as_array().unwrap())
+        {
+            let (got, want) = (fit.at(*r, *c), want.as_f64().unwrap());
+            assert!(
+                (got - want).abs() < SURFACE_TOLERANCE,
+                "{sample} ({r}, {c}): {got} vs {want}"
+            );
+        }
+    }
 }

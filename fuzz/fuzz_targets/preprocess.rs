@@ -7,6 +7,7 @@ use tfgrasp_core::config::MAP_PIXELS;
 use tfgrasp_core::preprocess::{
     prepare_depth, prepare_rgb, Crop, DepthFrame, PreprocessError, RgbFrame,
 };
+use tfgrasp_core::DepthNorm;
 use tfgrasp_fuzz::Bytes;
 
 /// Frames stay at most this many pixels a side so that an iteration stays fast.
@@ -65,6 +66,11 @@ fuzz_target!(|data: &[u8]| {
     } else {
         0
     };
+    let norm = if mode & 0x80 != 0 {
+        DepthNorm::TableSurface
+    } else {
+        DepthNorm::Mean
+    };
     let pool = b.0;
 
     match mode % 3 {
@@ -79,7 +85,7 @@ fuzz_target!(|data: &[u8]| {
                     width,
                     height,
                 };
-                prepare_depth(&frame, crop, &mut out)
+                prepare_depth(&frame, crop, norm, &mut out)
             } else {
                 let v = cycled(pool, n, 2, |c| u16::from_le_bytes([c[0], c[1]]));
                 let frame = DepthFrame::Millimetres {
@@ -87,7 +93,7 @@ fuzz_target!(|data: &[u8]| {
                     width,
                     height,
                 };
-                prepare_depth(&frame, crop, &mut out)
+                prepare_depth(&frame, crop, norm, &mut out)
             };
             match res {
                 Ok(stats) => {
@@ -139,5 +145,5 @@ fuzz_target!(|data: &[u8]| {
         width: usize::MAX >> (mode % 8),
         height: 1 << (mode % 64),
     };
-    assert!(prepare_depth(&frame, crop, &mut out).is_err());
+    assert!(prepare_depth(&frame, crop, norm, &mut out).is_err());
 });

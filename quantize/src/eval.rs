@@ -25,7 +25,7 @@ use anyhow::{anyhow, bail, ensure, Context, Result};
 use tfgrasp_core::blob::MAGIC;
 use tfgrasp_core::kernels::Kernels;
 use tfgrasp_core::postprocess::PostParams;
-use tfgrasp_core::{Engine, Grasp, Model, ModelConfig, Precision};
+use tfgrasp_core::{DepthNorm, Engine, Grasp, Model, ModelConfig, Precision};
 use tfgrasp_host::blob::AlignedBlob;
 
 use crate::checkpoint;
@@ -257,20 +257,22 @@ pub fn evaluate(
     Ok(reports)
 }
 
-/// Loads one sample (once per distinct input-channel count) and scores it with every engine.
+/// Loads one sample (once per distinct input-channel count and depth normalisation) and
+/// scores it with every engine.
 fn run_sample(
     engines: &mut [Engine<'_, '_>],
     sample: &SampleRef,
     opts: &EvalOptions,
 ) -> Result<Vec<ImageResult>> {
-    let mut loaded: Vec<(usize, Sample)> = Vec::new();
+    let mut loaded: Vec<((usize, DepthNorm), Sample)> = Vec::new();
     let mut out = Vec::with_capacity(engines.len());
     for engine in engines.iter_mut() {
-        let chans = engine.model().config().input_channels();
-        let idx = match loaded.iter().position(|(c, _)| *c == chans) {
+        let config = engine.model().config();
+        let input = (config.input_channels(), config.depth_norm);
+        let idx = match loaded.iter().position(|(k, _)| *k == input) {
             Some(idx) => idx,
             None => {
-                loaded.push((chans, load_sample(sample, chans)?));
+                loaded.push((input, load_sample(sample, input.0, input.1)?));
                 loaded.len() - 1
             }
         };

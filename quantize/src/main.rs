@@ -15,7 +15,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use tfgrasp_core::postprocess::{AngleAverage, PostParams};
-use tfgrasp_core::{ExpandLayout, Grasp, Model, Precision};
+use tfgrasp_core::{DepthNorm, ExpandLayout, Grasp, Model, Precision};
 use tfgrasp_host::{cli, outln};
 use tfgrasp_quantize::calibrate::{Calibrator, Method};
 use tfgrasp_quantize::checkpoint;
@@ -261,6 +261,13 @@ fn precision_name(p: Precision) -> &'static str {
     }
 }
 
+fn norm_name(n: DepthNorm) -> &'static str {
+    match n {
+        DepthNorm::Mean => "mean",
+        DepthNorm::TableSurface => "table-surface",
+    }
+}
+
 fn layout_name(l: ExpandLayout) -> &'static str {
     match l {
         ExpandLayout::Reference => "reference",
@@ -304,11 +311,12 @@ fn convert(args: &ConvertArgs) -> Result<()> {
     let working = model.plan().working_bytes();
     write_atomically(&args.output, blob.as_bytes())?;
     outln!(
-        "wrote {}: {:.1} MB {} blob, {} PatchExpand, working memory {working} bytes ({} KiB)",
+        "wrote {}: {:.1} MB {} blob, {} PatchExpand, {} depth input, working memory {working} bytes ({} KiB)",
         args.output.display(),
         blob.as_bytes().len() as f64 / 1e6,
         precision_name(precision),
         layout_name(cfg.expand_layout),
+        norm_name(cfg.depth_norm),
         kib(working),
     )?;
     Ok(())
@@ -354,7 +362,7 @@ fn calibrate(
     let bar = progress(samples.len(), "calibrating", false);
     let mut cal = Calibrator::default();
     for s in samples {
-        let sample = load_sample(s, cfg.input_channels())?;
+        let sample = load_sample(s, cfg.input_channels(), cfg.depth_norm)?;
         cal.observe_inputs(&model, [sample.input.as_slice()])
             .with_context(|| format!("calibrating on sample {}", s.id))?;
         if let Some(b) = &bar {
@@ -412,13 +420,14 @@ fn source_name(m: &LoadedModel) -> &'static str {
 
 fn describe(path: &Path, m: &LoadedModel) -> String {
     format!(
-        "{} ({}, {}, embed {}, {} input channel(s), {} PatchExpand)",
+        "{} ({}, {}, embed {}, {} input channel(s), {} PatchExpand, {} depth input)",
         path.display(),
         source_name(m),
         precision_name(m.precision),
         m.config.embed_dim,
         m.config.input_channels(),
-        layout_name(m.config.expand_layout)
+        layout_name(m.config.expand_layout),
+        norm_name(m.config.depth_norm)
     )
 }
 

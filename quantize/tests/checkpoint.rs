@@ -5,10 +5,10 @@ use std::path::PathBuf;
 
 use safetensors::tensor::TensorView;
 use safetensors::Dtype;
-use tfgrasp_core::config::{ExpandLayout, ModelConfig};
+use tfgrasp_core::config::{DepthNorm, ExpandLayout, ModelConfig};
 use tfgrasp_quantize::checkpoint::{
     self, expected_buffers, expected_tensors, from_bytes, infer_config, validate, Checkpoint,
-    ImportError, TensorData, SHUFFLE_KEY,
+    ImportError, TensorData, SHUFFLE_KEY, TABLE_KEY,
 };
 
 fn shared() -> PathBuf {
@@ -55,6 +55,7 @@ fn meta_config(folder: &str) -> ModelConfig {
         mlp_ratio: c["mlp_ratio"].as_f64().unwrap() as u8,
         layernorm_eps: c["layernorm_eps"].as_f64().unwrap() as f32,
         expand_layout: tfgrasp_core::ExpandLayout::Reference,
+        depth_norm: DepthNorm::Mean,
     }
 }
 
@@ -620,39 +621,51 @@ fn cpython_protocol4_deflated_parameters() {
     assert_eq!(ck.f32("big").unwrap(), [0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
 }
 
-// ------------------------------------------------------------ pixel-shuffle marker
+// ------------------------------------------------------------ marker buffers
 
-/// The marker `TFGrasp(shuffle=True)` adds to its state dict.
-fn shuffle_marker(value: f32) -> (String, Vec<usize>, Vec<u8>) {
-    (SHUFFLE_KEY.to_string(), vec![1], f32_bytes(&[value]))
+/// A marker buffer (`[1]`, f32): `TFGrasp(shuffle=True)`'s [`SHUFFLE_KEY`], or the
+/// [`TABLE_KEY`] `train.py --input table` exports.
+fn marker(key: &str, value: f32) -> (String, Vec<usize>, Vec<u8>) {
+    (key.to_string(), vec![1], f32_bytes(&[value]))
 }
 
 #[test]
-fn shuffle_marker_in_safetensors_selects_the_pixel_shuffle_layout() {
-    let mut t = full_tensors(&SMALL);
-    t.push(shuffle_marker(1.0));
-    let (_, cfg) = import(&safetensors_file(&t)).unwrap();
-    assert_eq!(cfg, SMALL.with_expand_layout(ExpandLayout::PixelShuffle));
+fn markers_in_safetensors_select_the_layout_and_the_depth_norm() {
+    let shuffle = SMALL.with_expand_layout(ExpandLayout::PixelShuffle);
+    let table = SMALL.with_depth_norm(DepthNorm::TableSurface);
+    let both = shuffle.with_depth_norm(DepthNorm::TableSurface);
+    for (keys, want) in [
+        (&[SHUFFLE_KEY][..], shuffle),
+        (&[TABLE_KEY][..], table),
+        (&[SHUFFLE_KEY, TABLE_KEY][..], both),
+    ] {
+        let mut t = full_tensors(&SMALL);
+        t.extend(keys.iter().map(|k| marker(k, 1.0)));
+        let (_, cfg) = import(&safetensors_file(&t)).unwrap();
+        assert_eq!(cfg, want, "{keys:?}");
+    }
 
-    // A marker of another value or shape is refused, naming it.
-    let mut t = full_tensors(&SMALL);
-    t.push(shuffle_marker(0.0));
-    let e = import(&safetensors_file(&t)).unwrap_err();
-    assert!(matches!(e, ImportError::BufferMismatch { .. }), "{e}");
-    assert!(e.to_string().contains(SHUFFLE_KEY), "{e}");
-    let mut t = full_tensors(&SMALL);
-    t.push((SHUFFLE_KEY.to_string(), vec![2], f32_bytes(&[1.0, 1.0])));
-    let e = import(&safetensors_file(&t)).unwrap_err();
-    assert!(matches!(e, ImportError::Shape { .. }), "{e}");
-    assert!(e.to_string().contains(SHUFFLE_KEY), "{e}");
+    for key in [SHUFFLE_KEY, TABLE_KEY] {
+        // A marker of another value or shape is refused, naming it.
+        let mut t = full_tensors(&SMALL);
+        t.push(marker(key, 0.0));
+        let e = import(&safetensors_file(&t)).unwrap_err();
+        assert!(matches!(e, ImportError::BufferMismatch { .. }), "{e}");
+        assert!(e.to_string().contains(key), "{e}");
+        let mut t = full_tensors(&SMALL);
+        t.push((key.to_string(), vec![2], f32_bytes(&[1.0, 1.0])));
+        let e = import(&safetensors_file(&t)).unwrap_err();
+        assert!(matches!(e, ImportError::Shape { .. }), "{e}");
+        assert!(e.to_string().contains(key), "{e}");
 
-    // Validating a reference-layout configuration against a marked checkpoint
-    // names the marker as a tensor the network does not have.
-    let mut t = full_tensors(&SMALL);
-    t.push(shuffle_marker(1.0));
-    let ck = from_bytes(&safetensors_file(&t)).unwrap();
-    let e = validate(&ck, &SMALL).unwrap_err();
-    assert!(matches!(e, ImportError::Unexpected { count: 1, .. }), "{e}");
+        // Validating an unmarked configuration against a marked checkpoint
+        // names the marker as a tensor the network does not have.
+        let mut t = full_tensors(&SMALL);
+        t.push(marker(key, 1.0));
+        let ck = from_bytes(&safetensors_file(&t)).unwrap();
+        let e = validate(&ck, &SMALL).unwrap_err();
+        assert!(matches!(e, ImportError::Unexpected { count: 1, .. }), "{e}");
+    }
 }
 
 /// A complete `.pt` state dict of `tensors`, each in its own contiguous storage,
@@ -690,12 +703,18 @@ fn full_pt(tensors: &[(String, Vec<usize>, Vec<u8>)]) -> Vec<u8> {
 }
 
 #[test]
-fn shuffle_marker_in_pt_selects_the_pixel_shuffle_layout() {
+fn markers_in_pt_select_the_layout_and_the_depth_norm() {
     let mut t = full_tensors(&SMALL);
     let (_, cfg) = import(&full_pt(&t)).unwrap();
     assert_eq!(cfg.expand_layout, ExpandLayout::Reference);
-    t.push(shuffle_marker(1.0));
+    assert_eq!(cfg.depth_norm, DepthNorm::Mean);
+    t.push(marker(SHUFFLE_KEY, 1.0));
+    t.push(marker(TABLE_KEY, 1.0));
     let (ck, cfg) = import(&full_pt(&t)).unwrap();
-    assert_eq!(cfg, SMALL.with_expand_layout(ExpandLayout::PixelShuffle));
+    let want = SMALL
+        .with_expand_layout(ExpandLayout::PixelShuffle)
+        .with_depth_norm(DepthNorm::TableSurface);
+    assert_eq!(cfg, want);
     assert_eq!(ck.f32(SHUFFLE_KEY), Some(&[1.0f32][..]));
+    assert_eq!(ck.f32(TABLE_KEY), Some(&[1.0f32][..]));
 }

@@ -10,7 +10,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
-use tfgrasp_core::Grasp;
+use tfgrasp_core::{DepthNorm, Grasp};
 use tfgrasp_quantize::dataset::resize::{resize, resize_f32, source_coordinate, Storage};
 use tfgrasp_quantize::dataset::{list_samples, load_ground_truth, load_sample, DatasetSpec};
 use tfgrasp_quantize::metric::{score, score_top_n, IouMethod, Rect};
@@ -171,7 +171,7 @@ fn assert_input_matches(folder: &str, id: &str, in_chans: usize) {
     let shared = shared();
     let samples = list_samples(&DatasetSpec::Cornell(shared.join("data/cornell"))).unwrap();
     let s = samples.iter().find(|s| s.id == id).expect(id);
-    let sample = load_sample(s, in_chans).unwrap();
+    let sample = load_sample(s, in_chans, DepthNorm::Mean).unwrap();
     let path = shared
         .join("reference")
         .join(folder)
@@ -226,10 +226,13 @@ fn missing_rgb_is_an_error_naming_the_file() {
     let shared = shared();
     let samples = list_samples(&DatasetSpec::Cornell(shared.join("data/cornell"))).unwrap();
     let s = samples.iter().find(|s| s.id == "pcd0101").unwrap();
-    let e = format!("{:#}", load_sample(s, 4).unwrap_err());
+    let e = format!("{:#}", load_sample(s, 4, DepthNorm::Mean).unwrap_err());
     assert!(e.contains("pcd0101r.png"), "{e}");
     let samples = list_samples(&DatasetSpec::Jacquard(shared.join("data/jacquard"))).unwrap();
-    let e = format!("{:#}", load_sample(&samples[0], 3).unwrap_err());
+    let e = format!(
+        "{:#}",
+        load_sample(&samples[0], 3, DepthNorm::Mean).unwrap_err()
+    );
     assert!(e.contains("_RGB.png"), "{e}");
     assert!(format!(
         "{:#}",
@@ -243,7 +246,7 @@ fn jacquard_depth_input_is_resized_normalised_depth() {
     let shared = shared();
     let samples = list_samples(&DatasetSpec::Jacquard(shared.join("data/jacquard"))).unwrap();
     assert_eq!(samples.len(), 23);
-    let sample = load_sample(&samples[0], 1).unwrap();
+    let sample = load_sample(&samples[0], 1, DepthNorm::Mean).unwrap();
     assert_eq!(sample.input.len(), 224 * 224);
     assert!(sample.crop.is_none());
     assert!(sample.input.iter().all(|v| v.is_finite() && v.abs() <= 1.0));

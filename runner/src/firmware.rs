@@ -18,7 +18,7 @@ use tfgrasp_core::blob::{
 };
 use tfgrasp_core::config::MAP_PIXELS;
 use tfgrasp_core::preprocess::{prepare_depth, prepare_rgb, Crop, DepthFrame, RgbFrame};
-use tfgrasp_core::Grasp;
+use tfgrasp_core::{Grasp, ModelConfig};
 use tfgrasp_host::blob::AlignedBlob;
 
 use crate::frame::{DepthImage, RgbImage};
@@ -139,13 +139,15 @@ pub fn frame_image(crop: Crop, input: &[f32]) -> Vec<u8> {
 
 /// The network input `tfgrasp detect` builds for this frame: the same crop
 /// rule and the same core preprocessing, channels `[depth, r, g, b]` as the
-/// model takes them (`in_chans` 1, 3 or 4).
+/// model of `config` takes them (`in_chans` 1, 3 or 4, depth normalised by its
+/// `depth_norm`).
 pub fn prepared_input(
-    in_chans: u8,
+    config: &ModelConfig,
     depth: &DepthImage,
     rgb: Option<&RgbImage>,
     opts: &DetectOptions,
 ) -> Result<(Crop, Vec<f32>), DetectError> {
+    let in_chans = config.in_chans;
     let crop = crop_for(depth, opts)?;
     let mut input = vec![0f32; usize::from(in_chans) * MAP_PIXELS];
     if in_chans != 3 {
@@ -154,7 +156,7 @@ pub fn prepared_input(
             width: depth.width,
             height: depth.height,
         };
-        prepare_depth(&frame, crop, &mut input[..MAP_PIXELS])
+        prepare_depth(&frame, crop, config.depth_norm, &mut input[..MAP_PIXELS])
             .map_err(|e| DetectError::Engine(e.into()))?;
     }
     if in_chans != 1 {

@@ -481,8 +481,9 @@ fn firmware_image(args: &FirmwareImageArgs) -> Result<()> {
         crop_centre: args.crop,
         ..DetectOptions::default()
     };
-    let (crop, input) = firmware::prepared_input(detector.in_chans(), &depth, rgb.as_ref(), &opts)
-        .with_context(|| args.frame.display().to_string())?;
+    let (crop, input) =
+        firmware::prepared_input(detector.model().config(), &depth, rgb.as_ref(), &opts)
+            .with_context(|| args.frame.display().to_string())?;
     let write = |out: &Path, bytes: Vec<u8>| {
         std::fs::write(out, bytes).with_context(|| format!("cannot write {}", out.display()))
     };

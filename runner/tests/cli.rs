@@ -15,7 +15,7 @@ use std::sync::OnceLock;
 use serde_json::Value;
 use tfgrasp_core::points::POINT_COUNT;
 use tfgrasp_core::preprocess::{prepare_depth, Crop, DepthFrame};
-use tfgrasp_core::{Model, Precision};
+use tfgrasp_core::{DepthNorm, Model, Precision};
 use tfgrasp_quantize::calibrate::{Calibrator, Method};
 use tfgrasp_quantize::checkpoint;
 use tfgrasp_quantize::convert::build_blob;
@@ -86,7 +86,7 @@ fn build_model(folder: &str, precision: Precision) -> PathBuf {
                 height: depth.height,
             };
             let mut plane = vec![0f32; 224 * 224];
-            prepare_depth(&frame, crop, &mut plane).unwrap();
+            prepare_depth(&frame, crop, DepthNorm::Mean, &mut plane).unwrap();
             inputs.push(plane);
         }
         let mut cal = Calibrator::default();

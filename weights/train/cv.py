@@ -91,6 +91,14 @@ RECIPES = {
                              "--shuffle", "--lr", "3e-4", "--warmup", "300", "--sim-scenes",
                              "2000", "--sim-fraction", "0.5",
                              "--init", str(HERE / "runs" / "boxes300.pt")],
+    # c24s-rot-mix-boxinit on the table-surface input (`--input table`): clip(d - table, -1, 1)
+    # with the table's fitted quadratic surface instead of the crop's mean, which leaves a
+    # Cornell table's tilt and curvature in the input (simulated tables are flat).
+    "c24s-rot-mix-boxinit-table": ["--embed", "24", "--steps", "3000", "--input-scale", "10",
+                                   "--shuffle", "--lr", "3e-4", "--warmup", "300",
+                                   "--sim-scenes", "2000", "--sim-fraction", "0.5",
+                                   "--init", str(HERE / "runs" / "boxes300.pt"),
+                                   "--input", "table"],
     # c24s-rot-mix-boxinit trained twice as long (the cosine schedule spans the 6000
     # steps): its held-out top-1 still climbed at step 3000.
     "c24s-rot-mix-boxinit-6k": ["--embed", "24", "--steps", "6000", "--input-scale", "10",

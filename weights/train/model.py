@@ -26,6 +26,9 @@ HEADS = (1, 2, 4, 8)
 MLP_RATIO = 4
 # Buffer present only in the state_dict of the pixel-shuffle variant (`TFGrasp(shuffle=True)`).
 SHUFFLE_KEY = "expand_pixel_shuffle"
+# Buffer (value 1) marking the exported state_dict of a network trained on the table-surface
+# input (`train.py --input table`); `tfgrasp-quantize` reads the depth normalisation from it.
+TABLE_KEY = "input_table_surface"
 
 
 def window_partition(x: torch.Tensor, ws: int) -> torch.Tensor:
@@ -310,6 +313,25 @@ def fold_input_scale(state_dict: dict, scale: float) -> dict:
     return out
 
 
+def mark_input(state_dict: dict, input: str) -> dict:
+    """The exported state_dict of a network trained on `input` (`data.INPUT`: "mean" or
+    "table"): with `TABLE_KEY` for "table"."""
+    out = dict(state_dict)
+    if input == "table":
+        out[TABLE_KEY] = torch.ones(1)
+    return out
+
+
+def input_of(state_dict: dict) -> str:
+    """The input ("mean" or "table") an exported state_dict was trained on."""
+    return "table" if TABLE_KEY in state_dict else "mean"
+
+
+def network_state(state_dict: dict) -> dict:
+    """An exported state_dict without the input marker: what `TFGrasp.load_state_dict` takes."""
+    return {k: v for k, v in state_dict.items() if k != TABLE_KEY}
+
+
 def is_shuffle(state_dict: dict) -> bool:
     """Whether a state_dict is of the pixel-shuffle PatchExpand variant."""
     return SHUFFLE_KEY in state_dict
@@ -322,7 +344,8 @@ def config_of(state_dict: dict) -> tuple[int, int]:
 
 
 def load(path: str) -> TFGrasp:
-    """A network with the weights of a state_dict file (.pt or .safetensors), loaded strictly."""
+    """A network with the weights of a state_dict file (.pt or .safetensors), loaded strictly;
+    its `input` attribute names the input it was trained on (`input_of`)."""
     if str(path).endswith(".safetensors"):
         from safetensors.torch import load_file
 
@@ -333,5 +356,6 @@ def load(path: str) -> TFGrasp:
             sd = sd["model"]
     in_chans, embed = config_of(sd)
     net = TFGrasp(in_chans, embed, shuffle=is_shuffle(sd))
-    net.load_state_dict(sd, strict=True)
+    net.load_state_dict(network_state(sd), strict=True)
+    net.input = input_of(sd)
     return net

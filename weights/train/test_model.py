@@ -85,6 +85,22 @@ def test_saved_state_dict_round_trips():
         assert torch.equal(v, back.state_dict()[k]), k
 
 
+def test_table_input_marker_round_trips():
+    """The exported state_dict of a table-input network carries `TABLE_KEY` (which
+    `tfgrasp-quantize` reads); `load` takes the network without it and names the input."""
+    net = model.TFGrasp(in_chans=1, embed_dim=24)
+    marked = model.mark_input(net.state_dict(), "table")
+    assert model.TABLE_KEY in marked and model.input_of(marked) == "table"
+    assert model.input_of(model.mark_input(net.state_dict(), "mean")) == "mean"
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "w.pt")
+        torch.save(marked, path)
+        back = model.load(path)
+    assert back.input == "table"
+    for k, v in net.state_dict().items():
+        assert torch.equal(v, back.state_dict()[k]), k
+
+
 def _tool(name):
     path = pathlib.Path(__file__).resolve().parents[2] / "target" / "release" / name
     if not path.exists():

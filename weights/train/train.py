@@ -240,7 +240,8 @@ def run(args) -> dict:
         rng.bit_generator.state = ck["numpy_rng"]
         torch.set_rng_state(ck["torch_rng"])
     elif args.init:
-        net.load_state_dict(torch.load(args.init, map_location="cpu", weights_only=True))
+        init = torch.load(args.init, map_location="cpu", weights_only=True)
+        net.load_state_dict(model.network_state(init))
     def emit(rec):
         # Opened per line, so a checkout that replaces the file (the logs are committed)
         # never leaves the run writing into an unlinked one.
@@ -248,12 +249,13 @@ def run(args) -> dict:
             log.write(json.dumps(rec) + "\n")
 
     def exported():
-        return model.fold_input_scale(net.state_dict(), args.input_scale)
+        return model.mark_input(model.fold_input_scale(net.state_dict(), args.input_scale),
+                                args.input)
 
     def score(ids):
         if args.shuffle:  # scored in Python, as every run of this layout so far
             ev = model.TFGrasp(1, args.embed, shuffle=True)
-            ev.load_state_dict(exported())
+            ev.load_state_dict(model.network_state(exported()))
             c, n, _ = pyeval.accuracy(ev, data.load_dir(args.cornell, set(ids)))
             return {"images": n, "correct": c, "accuracy": c / n, "scorer": "pyeval"}
         return evaluate(exported(), ids, args.cornell)

@@ -2,7 +2,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use tfgrasp_core::config::{ExpandLayout, ModelConfig, IMAGE_SIZE, STAGES};
+use tfgrasp_core::config::{DepthNorm, ExpandLayout, ModelConfig, IMAGE_SIZE, STAGES};
 
 use super::{Checkpoint, DType, ImportError, Tensor};
 
@@ -13,6 +13,11 @@ const SHOW: usize = 6;
 /// pixel-shuffle PatchExpand variant (`TFGrasp(shuffle=True)` in
 /// `weights/train/model.py`); the reference layout has no such key.
 pub const SHUFFLE_KEY: &str = "expand_pixel_shuffle";
+
+/// The buffer (f32, `[1]`, value 1) that marks a state dict trained on the
+/// table-surface depth input (`train.py --input table` in `weights/train/`,
+/// [`DepthNorm::TableSurface`]); the reference's mean input has no such key.
+pub const TABLE_KEY: &str = "input_table_surface";
 
 /// One Swin block: its key prefix, channels, heads, token-grid side.
 struct Block {
@@ -153,15 +158,25 @@ pub fn expected_tensors(cfg: &ModelConfig) -> Vec<(String, Vec<usize>)> {
     v
 }
 
+/// The marker buffers ([`SHUFFLE_KEY`], [`TABLE_KEY`]) a state dict of `cfg` has.
+fn markers(cfg: &ModelConfig) -> impl Iterator<Item = &'static str> {
+    let shuffle = cfg.expand_layout == ExpandLayout::PixelShuffle;
+    let table = cfg.depth_norm == DepthNorm::TableSurface;
+    [(shuffle, SHUFFLE_KEY), (table, TABLE_KEY)]
+        .into_iter()
+        .filter_map(|(has, key)| has.then_some(key))
+}
+
 /// The buffers a state dict may carry besides the learned tensors: every
 /// block's `attn.relative_position_index` (i64) and, for shifted blocks only,
 /// `attn_mask` (f32, windows x tokens x tokens); none of these is required.
-/// A pixel-shuffle configuration also has [`SHUFFLE_KEY`], which names the
-/// layout and so is required ([`infer_config`] reads the layout from it).
+/// A pixel-shuffle configuration also has [`SHUFFLE_KEY`], and a table-surface
+/// one [`TABLE_KEY`]: they name the layout and the input, and so are required
+/// ([`infer_config`] reads both from them).
 pub fn expected_buffers(cfg: &ModelConfig) -> Vec<(String, Vec<usize>, DType)> {
     let mut v = Vec::new();
-    if cfg.expand_layout == ExpandLayout::PixelShuffle {
-        v.push((SHUFFLE_KEY.to_string(), vec![1], DType::F32));
+    for key in markers(cfg) {
+        v.push((key.to_string(), vec![1], DType::F32));
     }
     for b in blocks(cfg) {
         let (w, shift) = b.window_shift(cfg);
@@ -263,8 +278,9 @@ fn narrow<T: TryFrom<usize>>(v: usize, what: &str) -> Result<T, ImportError> {
 /// `relative_position_bias_table` ([(2w-1)^2, heads]), which also gives the
 /// window; the MLP ratio from `mlp.fc1`; the image side from stage 0's
 /// `attn_mask` window count when present (224 otherwise); the PatchExpand
-/// layout from the presence of [`SHUFFLE_KEY`]. LayerNorm epsilon is not
-/// stored: the reference's 1e-5 is assumed.
+/// layout from the presence of [`SHUFFLE_KEY`], the depth normalisation from
+/// that of [`TABLE_KEY`]. LayerNorm epsilon is not stored: the reference's 1e-5
+/// is assumed.
 pub fn infer_config(ck: &Checkpoint) -> Result<ModelConfig, ImportError> {
     let Some(pe) = ck.get("patch_embed.proj.weight") else {
         return Err(ImportError::NotTfGrasp {
@@ -354,6 +370,9 @@ pub fn infer_config(ck: &Checkpoint) -> Result<ModelConfig, ImportError> {
     if ck.get(SHUFFLE_KEY).is_some() {
         cfg.expand_layout = ExpandLayout::PixelShuffle;
     }
+    if ck.get(TABLE_KEY).is_some() {
+        cfg.depth_norm = DepthNorm::TableSurface;
+    }
     cfg.img_size = IMAGE_SIZE as u16;
     if let Some(mask) = ck.get("layers.0.blocks.1.attn_mask") {
         if let Some(&nw) = mask.shape.first() {
@@ -437,18 +456,18 @@ pub fn validate(ck: &Checkpoint, cfg: &ModelConfig) -> Result<(), ImportError> {
     for (name, shape, dtype) in &buffers {
         check(name, shape, *dtype)?;
     }
-    if cfg.expand_layout == ExpandLayout::PixelShuffle {
-        match ck.f32(SHUFFLE_KEY) {
+    for key in markers(cfg) {
+        match ck.f32(key) {
             None => {
                 return Err(ImportError::Missing {
-                    names: vec![SHUFFLE_KEY.to_string()],
+                    names: vec![key.to_string()],
                     count: 1,
                 })
             }
             Some([1.0]) => {}
             Some(found) => {
                 return Err(ImportError::BufferMismatch {
-                    name: SHUFFLE_KEY.to_string(),
+                    name: key.to_string(),
                     msg: format!("holds {found:?}, expected [1.0]"),
                 })
             }

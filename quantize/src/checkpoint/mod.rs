@@ -43,7 +43,7 @@ pub mod random;
 pub mod safetensors;
 
 pub use keys::{derive_attn_mask, derive_relative_position_index, expected_buffers};
-pub use keys::{expected_tensors, infer_config, validate, SHUFFLE_KEY};
+pub use keys::{expected_tensors, infer_config, validate, SHUFFLE_KEY, TABLE_KEY};
 
 /// Element type of a [`Tensor`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -5,6 +5,7 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use tfgrasp_core::config::{IMAGE_SIZE, MAP_PIXELS};
 use tfgrasp_core::preprocess::{prepare_depth, prepare_rgb, Crop, DepthFrame, RgbFrame};
+use tfgrasp_core::DepthNorm;
 
 use super::{
     read_depth_tiff, read_rgb_png, AnnotationError, AnnotationErrorKind, GroundTruth, Sample,
@@ -151,9 +152,9 @@ pub(super) fn ground_truth(sample: &SampleRef) -> Result<GroundTruth> {
 }
 
 /// Loads a Cornell sample as the reference's loader does (see the crate's reference
-/// README): crop around the annotations' centre, depth and/or RGB normalised over the
-/// crop, ground truth shifted into the crop.
-pub(super) fn load(sample: &SampleRef, in_chans: usize) -> Result<Sample> {
+/// README): crop around the annotations' centre, depth (by `norm`) and/or RGB
+/// normalised over the crop, ground truth shifted into the crop.
+pub(super) fn load(sample: &SampleRef, in_chans: usize, norm: DepthNorm) -> Result<Sample> {
     let (ground_truth, crop) = annotations_and_crop(sample)?;
     let mut input = vec![0.0f32; in_chans * MAP_PIXELS];
     let (depth_planes, rgb_planes) = match in_chans {
@@ -163,7 +164,7 @@ pub(super) fn load(sample: &SampleRef, in_chans: usize) -> Result<Sample> {
         n => bail!("{n} input channels: Cornell samples load as 1 (depth), 3 (RGB) or 4 (RGB-D)"),
     };
     if in_chans != 3 {
-        depth_into(&sample.depth, crop, depth_planes)?;
+        depth_into(&sample.depth, crop, norm, depth_planes)?;
     }
     if in_chans != 1 {
         rgb_into(&sample.rgb, crop, rgb_planes)?;
@@ -176,7 +177,7 @@ pub(super) fn load(sample: &SampleRef, in_chans: usize) -> Result<Sample> {
     })
 }
 
-fn depth_into(path: &Path, crop: Crop, out: &mut [f32]) -> Result<()> {
+fn depth_into(path: &Path, crop: Crop, norm: DepthNorm, out: &mut [f32]) -> Result<()> {
     let (data, width, height) = read_depth_tiff(path)?;
     if (width, height) != (WIDTH, HEIGHT) {
         bail!(
@@ -189,7 +190,7 @@ fn depth_into(path: &Path, crop: Crop, out: &mut [f32]) -> Result<()> {
         width,
         height,
     };
-    prepare_depth(&frame, crop, out)
+    prepare_depth(&frame, crop, norm, out)
         .map_err(|e| anyhow::anyhow!("{e:?}"))
         .with_context(|| format!("preparing depth {}", path.display()))?;
     Ok(())

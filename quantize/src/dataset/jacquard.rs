@@ -2,7 +2,8 @@
 
 use anyhow::{bail, Context, Result};
 use tfgrasp_core::config::{IMAGE_SIZE, MAP_PIXELS};
-use tfgrasp_core::Grasp;
+use tfgrasp_core::preprocess::normalise_depth;
+use tfgrasp_core::{DepthNorm, Grasp};
 
 use super::resize::{resize_f32, resize_rgb8};
 use super::{
@@ -136,13 +137,33 @@ pub fn rectangles(grasps: &[JacquardGrasp]) -> Vec<Rect> {
     grasps.iter().map(JacquardGrasp::rectangle).collect()
 }
 
-/// The reference's depth input: `clip(d - mean(d), -1, 1)` over the whole 1024x1024
-/// image, then [`resize_f32`] to 224x224 (scikit-image `resize` defaults).
-pub fn prepare_depth(depth: &[f32], width: usize, height: usize) -> Vec<f32> {
-    // numpy's float32 mean; accumulated here in f64 and rounded to f32.
-    let mean = (depth.iter().map(|&d| d as f64).sum::<f64>() / depth.len().max(1) as f64) as f32;
-    let norm: Vec<f32> = depth.iter().map(|&d| (d - mean).clamp(-1.0, 1.0)).collect();
-    resize_f32(&norm, height, width, IMAGE_SIZE, IMAGE_SIZE)
+/// The depth input. [`DepthNorm::Mean`] is the reference's: `clip(d - mean(d), -1, 1)`
+/// over the whole 1024x1024 image, then [`resize_f32`] to 224x224 (scikit-image
+/// `resize` defaults). [`DepthNorm::TableSurface`] resizes first and subtracts the
+/// table fitted to the 224x224 view, as the trainer normalises its views.
+pub fn prepare_depth(
+    depth: &[f32],
+    width: usize,
+    height: usize,
+    norm: DepthNorm,
+) -> Result<Vec<f32>> {
+    match norm {
+        DepthNorm::Mean => {
+            // numpy's float32 mean; accumulated here in f64 and rounded to f32.
+            let mean =
+                (depth.iter().map(|&d| d as f64).sum::<f64>() / depth.len().max(1) as f64) as f32;
+            let norm: Vec<f32> = depth.iter().map(|&d| (d - mean).clamp(-1.0, 1.0)).collect();
+            Ok(resize_f32(&norm, height, width, IMAGE_SIZE, IMAGE_SIZE))
+        }
+        DepthNorm::TableSurface => {
+            if let Some(bad) = depth.iter().find(|d| !d.is_finite()) {
+                bail!("depth value {bad}: a table-surface input needs finite depth");
+            }
+            let mut plane = resize_f32(depth, height, width, IMAGE_SIZE, IMAGE_SIZE);
+            normalise_depth(&mut plane, norm).map_err(|e| anyhow::anyhow!("{e}"))?;
+            Ok(plane)
+        }
+    }
 }
 
 /// The reference's RGB input: resized to 224x224 as `uint8` (scikit-image `resize`, then
@@ -176,7 +197,7 @@ pub(super) fn ground_truth(sample: &SampleRef) -> Result<Vec<Rect>> {
     Ok(rectangles(&grasps))
 }
 
-pub(super) fn load(sample: &SampleRef, in_chans: usize) -> Result<Sample> {
+pub(super) fn load(sample: &SampleRef, in_chans: usize, norm: DepthNorm) -> Result<Sample> {
     let ground_truth = ground_truth(sample)?;
     if !matches!(in_chans, 1 | 3 | 4) {
         bail!(
@@ -192,7 +213,7 @@ pub(super) fn load(sample: &SampleRef, in_chans: usize) -> Result<Sample> {
                 sample.depth.display()
             );
         }
-        input.extend(prepare_depth(&data, width, height));
+        input.extend(prepare_depth(&data, width, height, norm)?);
     }
     if in_chans != 1 {
         let (data, width, height) = read_rgb_png(&sample.rgb)?;

@@ -6,7 +6,7 @@
 //! use tfgrasp_quantize::dataset::{list_samples, load_sample, DatasetSpec};
 //! let spec: DatasetSpec = "cornell:/data/cornell".parse().unwrap();
 //! for s in list_samples(&spec).unwrap() {
-//!     let sample = load_sample(&s, 1).unwrap();
+//!     let sample = load_sample(&s, 1, tfgrasp_core::DepthNorm::Mean).unwrap();
 //!     assert_eq!(sample.input.len(), 224 * 224);
 //! }
 //! ```
@@ -20,6 +20,7 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use anyhow::{bail, Context, Result};
+use tfgrasp_core::DepthNorm;
 
 use crate::metric::Rect;
 
@@ -258,12 +259,12 @@ pub fn list_samples(spec: &DatasetSpec) -> Result<Vec<SampleRef>> {
 }
 
 /// Loads a sample for a model with `in_chans` inputs: 1 (depth), 3 (RGB) or 4 (RGB-D,
-/// channels depth, r, g, b). The images the channels need must exist; a missing one is
-/// an error naming it.
-pub fn load_sample(sample: &SampleRef, in_chans: usize) -> Result<Sample> {
+/// channels depth, r, g, b), its depth normalised by `norm`. The images the channels
+/// need must exist; a missing one is an error naming it.
+pub fn load_sample(sample: &SampleRef, in_chans: usize, norm: DepthNorm) -> Result<Sample> {
     match sample.kind {
-        DatasetKind::Cornell => cornell::load(sample, in_chans),
-        DatasetKind::Jacquard => jacquard::load(sample, in_chans),
+        DatasetKind::Cornell => cornell::load(sample, in_chans, norm),
+        DatasetKind::Jacquard => jacquard::load(sample, in_chans, norm),
     }
     .with_context(|| format!("loading sample {}", sample.id))
 }

@@ -5,7 +5,7 @@ use std::collections::HashMap;
 use std::path::PathBuf;
 
 use tfgrasp_core::points::{Observer, Point};
-use tfgrasp_core::{Engine, Model, ModelConfig, Precision};
+use tfgrasp_core::{DepthNorm, Engine, Model, ModelConfig, Precision};
 use tfgrasp_host::blob::AlignedBlob;
 use tfgrasp_quantize::checkpoint;
 use tfgrasp_quantize::convert::build_blob;
@@ -199,6 +199,6 @@ pub fn cornell_calibration_inputs(count: usize, exclude: &[String]) -> Vec<Vec<f
         .iter()
         .filter(|s| !exclude.contains(&s.id))
         .take(count)
-        .map(|s| load_sample(s, 1).unwrap().input)
+        .map(|s| load_sample(s, 1, DepthNorm::Mean).unwrap().input)
         .collect()
 }
