@@ -183,6 +183,9 @@ pub enum PreprocessError {
     },
     /// Every pixel of the crop is a hole: there is nothing to fill from.
     NoValidDepth,
+    /// A plane given to [`normalise_depth`] holds a NaN or infinite value (at this
+    /// flat index).
+    NonFiniteDepth(usize),
     /// The output slice has the wrong length.
     OutputLength {
         /// Elements required.
@@ -216,6 +219,12 @@ impl core::fmt::Display for PreprocessError {
                 "{SIDE}x{SIDE} crop at top {top}, left {left} leaves the {width}x{height} frame"
             ),
             Self::NoValidDepth => write!(f, "no valid depth pixel in the crop"),
+            Self::NonFiniteDepth(i) => {
+                write!(
+                    f,
+                    "depth plane value {i} is NaN or infinite: fill holes first"
+                )
+            }
             Self::OutputLength { expected, found } => write!(
                 f,
                 "output buffer holds {found} elements, {expected} are needed"
@@ -402,11 +411,14 @@ pub fn prepare_depth(
     })
 }
 
-/// Normalises a 224x224 depth plane in metres (all values finite) in place by
-/// `norm`, the last step of [`prepare_depth`]; returns the mean of what was
-/// subtracted.
+/// Normalises a 224x224 depth plane in metres (holes filled) in place by `norm`,
+/// the last step of [`prepare_depth`]; returns the mean of what was subtracted.
+/// A NaN or infinite value is [`PreprocessError::NonFiniteDepth`].
 pub fn normalise_depth(plane: &mut [f32], norm: DepthNorm) -> Result<f32, PreprocessError> {
     check_out(MAP_PIXELS, plane.len())?;
+    if let Some(i) = plane.iter().position(|v| !v.is_finite()) {
+        return Err(PreprocessError::NonFiniteDepth(i));
+    }
     match norm {
         DepthNorm::Mean => Ok(subtract_mean(plane)),
         DepthNorm::TableSurface => subtract_table(plane),
@@ -935,6 +947,36 @@ mod tests {
         assert_eq!(stats.filled, 224 * 224 - 1);
         assert!((stats.mean - 0.7).abs() < 1e-6);
         assert!(out.iter().all(|v| v.abs() < 1e-6));
+    }
+
+    #[test]
+    fn normalise_depth_refuses_non_finite_planes_by_either_norm() {
+        for norm in [DepthNorm::Mean, DepthNorm::TableSurface] {
+            let mut plane = vec![0.5f32; MAP_PIXELS];
+            plane[777] = f32::NAN;
+            assert_eq!(
+                normalise_depth(&mut plane, norm),
+                Err(PreprocessError::NonFiniteDepth(777))
+            );
+            assert_eq!(
+                normalise_depth(&mut plane[1..], norm),
+                Err(PreprocessError::OutputLength {
+                    expected: MAP_PIXELS,
+                    found: MAP_PIXELS - 1
+                })
+            );
+            // A tilted plane: the table norm removes the tilt, the mean only the offset.
+            let mut plane: vec::Vec<f32> = (0..MAP_PIXELS)
+                .map(|i| 0.5 + (i / SIDE) as f32 * 1e-3)
+                .collect();
+            let mean = normalise_depth(&mut plane, norm).unwrap();
+            assert!((mean - 0.6115).abs() < 1e-3, "{mean}");
+            let corner = plane[MAP_PIXELS - 1].abs();
+            match norm {
+                DepthNorm::Mean => assert!(corner > 0.1, "{corner}"),
+                DepthNorm::TableSurface => assert!(corner < 1e-6, "{corner}"),
+            }
+        }
     }
 
     #[test]

@@ -156,9 +156,6 @@ pub fn prepare_depth(
             Ok(resize_f32(&norm, height, width, IMAGE_SIZE, IMAGE_SIZE))
         }
         DepthNorm::TableSurface => {
-            if let Some(bad) = depth.iter().find(|d| !d.is_finite()) {
-                bail!("depth value {bad}: a table-surface input needs finite depth");
-            }
             let mut plane = resize_f32(depth, height, width, IMAGE_SIZE, IMAGE_SIZE);
             normalise_depth(&mut plane, norm).map_err(|e| anyhow::anyhow!("{e}"))?;
             Ok(plane)
