@@ -379,7 +379,7 @@ pub fn prepare_depth(
     check_size(width, height)?;
     check_data(width, height, 1, frame.data_len())?;
     check_crop(crop, width, height)?;
-    check_out(MAP_PIXELS, out.len())?;
+    let out = map_plane(out)?;
 
     // Copy the crop in metres; holes become NaN, the hole marker while filling.
     let mut holes = 0usize;
@@ -404,7 +404,8 @@ pub fn prepare_depth(
         fill_holes(out, &mask);
     }
 
-    let mean = normalise_depth(out, norm)?;
+    // Valid pixels are finite and the filling averages them: no check needed.
+    let mean = normalise_finite(out, norm);
     Ok(HoleStats {
         filled: holes,
         mean,
@@ -415,12 +416,26 @@ pub fn prepare_depth(
 /// the last step of [`prepare_depth`]; returns the mean of what was subtracted.
 /// A NaN or infinite value is [`PreprocessError::NonFiniteDepth`].
 pub fn normalise_depth(plane: &mut [f32], norm: DepthNorm) -> Result<f32, PreprocessError> {
-    check_out(MAP_PIXELS, plane.len())?;
+    let plane = map_plane(plane)?;
     if let Some(i) = plane.iter().position(|v| !v.is_finite()) {
         return Err(PreprocessError::NonFiniteDepth(i));
     }
+    Ok(normalise_finite(plane, norm))
+}
+
+/// `plane` as a 224x224 map, or [`PreprocessError::OutputLength`].
+fn map_plane(plane: &mut [f32]) -> Result<&mut [f32; MAP_PIXELS], PreprocessError> {
+    let found = plane.len();
+    plane.try_into().map_err(|_| PreprocessError::OutputLength {
+        expected: MAP_PIXELS,
+        found,
+    })
+}
+
+/// [`normalise_depth`] of a plane known to be finite.
+fn normalise_finite(plane: &mut [f32; MAP_PIXELS], norm: DepthNorm) -> f32 {
     match norm {
-        DepthNorm::Mean => Ok(subtract_mean(plane)),
+        DepthNorm::Mean => subtract_mean(plane),
         DepthNorm::TableSurface => subtract_table(plane),
     }
 }
@@ -440,11 +455,8 @@ fn subtract_mean(out: &mut [f32]) -> f32 {
 
 /// `clip(d - table, -1, 1)` in place, the difference taken in f64 as numpy takes
 /// it (float32 depth minus a float64 surface); returns the surface's mean.
-fn subtract_table(out: &mut [f32]) -> Result<f32, PreprocessError> {
-    let table = TableSurface::fit(out).ok_or(PreprocessError::OutputLength {
-        expected: MAP_PIXELS,
-        found: out.len(),
-    })?;
+fn subtract_table(out: &mut [f32; MAP_PIXELS]) -> f32 {
+    let table = TableSurface::fit(out);
     let mut sum = 0.0f64;
     for (r, row) in out.chunks_exact_mut(SIDE).enumerate() {
         for (c, o) in row.iter_mut().enumerate() {
@@ -455,7 +467,7 @@ fn subtract_table(out: &mut [f32]) -> Result<f32, PreprocessError> {
             *o = (f64::from(*o) - base).clamp(-1.0, 1.0) as f32;
         }
     }
-    Ok((sum / MAP_PIXELS as f64) as f32)
+    (sum / MAP_PIXELS as f64) as f32
 }
 
 /// Fills the NaN pixels of the 224x224 crop in `out` (see [`prepare_depth`]),

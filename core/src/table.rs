@@ -42,14 +42,10 @@ pub struct TableSurface {
 
 impl TableSurface {
     /// Fits the surface to `plane`, a 224x224 row-major crop in metres whose
-    /// values are all finite (holes filled). Returns `None` when `plane` has
-    /// another length. A round whose samples do not determine the six
-    /// coefficients keeps the previous round's fit (the first round's
-    /// fallback is the flat surface at the mean depth of the samples).
-    pub fn fit(plane: &[f32]) -> Option<Self> {
-        if plane.len() != SIDE * SIDE {
-            return None;
-        }
+    /// values are all finite (holes filled). A round whose samples do not
+    /// determine the six coefficients keeps the previous round's fit (the first
+    /// round's fallback is the flat surface at the mean depth of the samples).
+    pub fn fit(plane: &[f32; SIDE * SIDE]) -> Self {
         let sample = |i: usize| {
             let (r, c) = (
                 i / SAMPLES_SIDE * SAMPLE_STEP,
@@ -98,7 +94,7 @@ impl TableSurface {
                 }
             }
         }
-        Some(fit)
+        fit
     }
 
     /// The surface's depth (metres) at pixel `(row, col)` of the crop.
@@ -154,25 +150,21 @@ fn solve(mut a: [[f64; TERMS]; TERMS], mut b: [f64; TERMS]) -> Option<[f64; TERM
 #[cfg(test)]
 mod tests {
     use super::*;
-    extern crate std;
-    use std::vec::Vec;
 
     /// A curved table at ~0.6 m with a 40 mm box standing on it.
-    fn table_with_box(k: [f64; TERMS]) -> Vec<f32> {
+    fn table_with_box(k: [f64; TERMS]) -> [f32; SIDE * SIDE] {
         let truth = TableSurface { coefficients: k };
-        (0..SIDE * SIDE)
-            .map(|i| {
-                let (r, c) = (i / SIDE, i % SIDE);
-                let on_box = (80..140).contains(&r) && (60..150).contains(&c);
-                (truth.at(r, c) - if on_box { 0.04 } else { 0.0 }) as f32
-            })
-            .collect()
+        core::array::from_fn(|i| {
+            let (r, c) = (i / SIDE, i % SIDE);
+            let on_box = (80..140).contains(&r) && (60..150).contains(&c);
+            (truth.at(r, c) - if on_box { 0.04 } else { 0.0 }) as f32
+        })
     }
 
     #[test]
     fn recovers_a_curved_table_under_an_object() {
         let k = [0.62, 0.03, -0.02, 0.015, 0.01, -0.005];
-        let fit = TableSurface::fit(&table_with_box(k)).unwrap();
+        let fit = TableSurface::fit(&table_with_box(k));
         for (got, want) in fit.coefficients.iter().zip(k) {
             // The samples are f32: about 3e-8 m of rounding each.
             assert!((got - want).abs() < 1e-6, "{got} vs {want}");
@@ -180,9 +172,8 @@ mod tests {
     }
 
     #[test]
-    fn wrong_lengths_and_flat_planes() {
-        assert_eq!(TableSurface::fit(&[0.5; 10]), None);
-        let flat = TableSurface::fit(&[0.5; SIDE * SIDE]).unwrap();
+    fn flat_planes_fit_flat() {
+        let flat = TableSurface::fit(&[0.5; SIDE * SIDE]);
         for (r, c) in [(0, 0), (223, 223), (100, 7)] {
             assert!((flat.at(r, c) - 0.5).abs() < 1e-9);
         }

@@ -3,24 +3,13 @@
 //! Needs the shared fixtures: `$TFGRASP_SHARED` or `<workspace>/../shared`. Fails (does
 //! not skip) when they are missing.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use tfgrasp_core::config::MAP_PIXELS;
 use tfgrasp_core::maps::{GraspMaps, MapScales};
 use tfgrasp_core::postprocess::{detect_grasps, pixel_angle, PostParams};
 use tfgrasp_core::Grasp;
-
-fn shared() -> PathBuf {
-    let p = std::env::var_os("TFGRASP_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared")));
-    assert!(
-        p.join("reference").is_dir(),
-        "shared fixtures not found at {} (set TFGRASP_SHARED)",
-        p.display()
-    );
-    p
-}
+use tfgrasp_testdata::shared;
 
 fn read(path: &Path) -> Vec<u8> {
     std::fs::read(path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()))

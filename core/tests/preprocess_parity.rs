@@ -4,12 +4,11 @@
 //! Needs the shared fixtures: `$TFGRASP_SHARED` or `<workspace>/../shared`. Fails (does
 //! not skip) when they are missing.
 
-use std::path::PathBuf;
-
 use tfgrasp_core::config::{IMAGE_SIZE, MAP_PIXELS};
 use tfgrasp_core::preprocess::{prepare_depth, prepare_rgb, Crop, DepthFrame, RgbFrame};
 use tfgrasp_core::table::TableSurface;
 use tfgrasp_core::DepthNorm;
+use tfgrasp_testdata::shared;
 
 /// Largest difference allowed in the normalised input: numpy solves the least
 /// squares by SVD, the core by the normal equations, both in f64; what differs
@@ -17,18 +16,6 @@ use tfgrasp_core::DepthNorm;
 const INPUT_TOLERANCE: f32 = 1e-6;
 /// Largest difference allowed in the surface's depth (metres).
 const SURFACE_TOLERANCE: f64 = 1e-7;
-
-fn shared() -> PathBuf {
-    let p = std::env::var_os("TFGRASP_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared")));
-    assert!(
-        p.join("reference").is_dir(),
-        "shared fixtures not found at {} (set TFGRASP_SHARED)",
-        p.display()
-    );
-    p
-}
 
 fn read(path: &std::path::Path) -> Vec<u8> {
     std::fs::read(path).unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()))
@@ -256,7 +243,7 @@ fn table_surface_input_matches_the_trainer() {
         let raw: Vec<f32> = (0..MAP_PIXELS)
             .map(|i| depth[(top + i / IMAGE_SIZE) * width + left + i % IMAGE_SIZE])
             .collect();
-        let fit = TableSurface::fit(&raw).unwrap();
+        let fit = TableSurface::fit(raw.as_slice().try_into().unwrap());
         let last = IMAGE_SIZE - 1;
         let corners = [(0, 0), (0, last), (last, 0), (last, last)];
         for ((r, c), want) in corners

@@ -10,18 +10,7 @@ use tfgrasp_quantize::checkpoint::{
     self, expected_buffers, expected_tensors, from_bytes, infer_config, validate, Checkpoint,
     ImportError, TensorData, SHUFFLE_KEY, TABLE_KEY,
 };
-
-fn shared() -> PathBuf {
-    let dir = std::env::var("TFGRASP_SHARED")
-        .unwrap_or_else(|_| concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared").to_string());
-    let dir = PathBuf::from(dir);
-    assert!(
-        dir.join("reference").is_dir(),
-        "shared fixtures not found at {} (set TFGRASP_SHARED to the folder holding reference/)",
-        dir.display()
-    );
-    dir
-}
+use tfgrasp_testdata::shared;
 
 fn reference(folder: &str, file: &str) -> PathBuf {
     let p = shared().join("reference").join(folder).join(file);

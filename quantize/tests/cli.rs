@@ -11,21 +11,10 @@ use std::process::{Command, Output};
 use std::sync::OnceLock;
 
 use serde_json::Value;
+use tfgrasp_testdata::shared;
 
 const BIN: &str = env!("CARGO_BIN_EXE_tfgrasp-quantize");
 const C24: &str = "reference/trained_c24_d_cornell01";
-
-fn shared() -> PathBuf {
-    let dir = std::env::var_os("TFGRASP_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared")));
-    assert!(
-        dir.join(C24).is_dir(),
-        "shared data not found at {} (set TFGRASP_SHARED)",
-        dir.display()
-    );
-    dir
-}
 
 fn c24_checkpoint() -> PathBuf {
     shared().join(C24).join("weights.pt")

@@ -7,25 +7,14 @@
 //! skip) when they are missing.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::Deserialize;
 use tfgrasp_core::{DepthNorm, Grasp};
 use tfgrasp_quantize::dataset::resize::{resize, resize_f32, source_coordinate, Storage};
 use tfgrasp_quantize::dataset::{list_samples, load_ground_truth, load_sample, DatasetSpec};
 use tfgrasp_quantize::metric::{score, score_top_n, IouMethod, Rect};
-
-fn shared() -> PathBuf {
-    let dir = std::env::var_os("TFGRASP_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared")));
-    assert!(
-        dir.join("reference").is_dir() && dir.join("data").is_dir(),
-        "shared fixtures not found at {} (set TFGRASP_SHARED to the folder holding reference/ and data/)",
-        dir.display()
-    );
-    dir
-}
+use tfgrasp_testdata::shared;
 
 #[derive(Deserialize)]
 struct RefGrasp {

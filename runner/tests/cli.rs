@@ -19,20 +19,9 @@ use tfgrasp_core::{DepthNorm, Model, Precision};
 use tfgrasp_quantize::calibrate::{Calibrator, Method};
 use tfgrasp_quantize::checkpoint;
 use tfgrasp_quantize::convert::build_blob;
+use tfgrasp_testdata::shared;
 
 const BIN: &str = env!("CARGO_BIN_EXE_tfgrasp");
-
-fn shared() -> PathBuf {
-    let dir = std::env::var_os("TFGRASP_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared")));
-    assert!(
-        dir.join("data").is_dir() && dir.join("reference").is_dir(),
-        "shared data not found at {} (set TFGRASP_SHARED)",
-        dir.display()
-    );
-    dir
-}
 
 fn cornell(name: &str) -> PathBuf {
     shared().join("data/cornell/01").join(name)

@@ -7,24 +7,13 @@ use std::path::PathBuf;
 use tfgrasp::draw::{colourise_depth, draw_grasps, save_png, DrawGrasp, JAW_COLOUR};
 use tfgrasp::frame::{load_depth, load_rgb, RgbImage};
 use tfgrasp_core::preprocess::Crop;
+use tfgrasp_testdata::shared;
 
 /// The network window of pcd0100 at the reference's crop (centre row 302, col 285).
 const PCD0100_WINDOW: Crop = Crop {
     top: 190,
     left: 173,
 };
-
-fn shared() -> PathBuf {
-    let dir = std::env::var_os("TFGRASP_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared")));
-    assert!(
-        dir.join("data").is_dir(),
-        "shared data not found at {} (set TFGRASP_SHARED)",
-        dir.display()
-    );
-    dir
-}
 
 /// The first positive rectangle of `pcd0100cpos.txt`, corners as `(row, col)`
 /// (the file writes `x y`, i.e. column first).

@@ -5,18 +5,7 @@
 use std::path::PathBuf;
 
 use tfgrasp::frame::{load_depth, DepthImage};
-
-fn shared() -> PathBuf {
-    let dir = std::env::var_os("TFGRASP_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared")));
-    assert!(
-        dir.join("data").is_dir(),
-        "shared data not found at {} (set TFGRASP_SHARED)",
-        dir.display()
-    );
-    dir
-}
+use tfgrasp_testdata::shared;
 
 /// Valid-pixel count and (min, median, max) depth.
 fn stats(img: &DepthImage) -> (usize, f32, f32, f32) {

@@ -13,18 +13,7 @@ use tfgrasp_core::{ModelConfig, Precision};
 use tfgrasp_host::blob::AlignedBlob;
 use tfgrasp_quantize::checkpoint::random::random_checkpoint;
 use tfgrasp_quantize::convert::build_blob;
-
-fn shared() -> PathBuf {
-    let dir = std::env::var_os("TFGRASP_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared")));
-    assert!(
-        dir.join("data/cornell/01").is_dir(),
-        "shared data not found at {} (set TFGRASP_SHARED)",
-        dir.display()
-    );
-    dir
-}
+use tfgrasp_testdata::shared;
 
 fn weights(name: &str) -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../weights")).join(name)

@@ -10,24 +10,11 @@ use tfgrasp_host::blob::AlignedBlob;
 use tfgrasp_quantize::checkpoint;
 use tfgrasp_quantize::convert::build_blob;
 use tfgrasp_quantize::dataset::{list_samples, load_sample, DatasetSpec};
-
-/// `$TFGRASP_SHARED`, or `../shared` beside the workspace. Panics (fails the
-/// test) with the path when it is missing: CI must not skip parity.
-pub fn shared_dir() -> PathBuf {
-    let dir = std::env::var_os("TFGRASP_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared")));
-    assert!(
-        dir.join("reference").is_dir(),
-        "reference fixtures not found at {} (set TFGRASP_SHARED)",
-        dir.display()
-    );
-    dir
-}
+pub use tfgrasp_testdata::shared;
 
 /// A fixture folder under `reference/`.
 pub fn reference(folder: &str) -> PathBuf {
-    shared_dir().join("reference").join(folder)
+    shared().join("reference").join(folder)
 }
 
 /// A tensor read from a safetensors file.
@@ -191,7 +178,7 @@ pub fn run_recorded(model: &Model<'_>, fixtures: &HashMap<String, Fixture>) -> (
 /// Network inputs of the first `count` Cornell samples whose ids are not in
 /// `exclude` (calibration data).
 pub fn cornell_calibration_inputs(count: usize, exclude: &[String]) -> Vec<Vec<f32>> {
-    let spec: DatasetSpec = format!("cornell:{}", shared_dir().join("data/cornell").display())
+    let spec: DatasetSpec = format!("cornell:{}", shared().join("data/cornell").display())
         .parse()
         .unwrap();
     list_samples(&spec)
