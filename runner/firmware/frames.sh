@@ -6,7 +6,7 @@
 #
 #   runner/firmware/frames.sh [--board mps2-an500|mps3-an547] [--model M.tfg] [FRAME ...]
 #
-# Defaults: the runner's default model (weights/tfgrasp_c24_d_rotmix.int8.tfg) and
+# Defaults: the runner's default model (weights/tfgrasp_c24_d_table.int8.tfg) and
 # every Cornell depth frame of $TFGRASP_SHARED/data/cornell/01 (default ../shared
 # beside the repository). Frames run one after another (about 4 s each, idle).
 set -euo pipefail
@@ -15,7 +15,7 @@ here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 repo=$(cd "$here/../.." && pwd)
 shared=${TFGRASP_SHARED:-$repo/../shared}
 board=mps2-an500
-model=$repo/weights/tfgrasp_c24_d_rotmix.int8.tfg
+model=$repo/weights/tfgrasp_c24_d_table.int8.tfg
 frames=()
 while [ $# -gt 0 ]; do
   case $1 in

@@ -10,7 +10,8 @@
 # overrides the file name) on Cornell frames of $TFGRASP_SHARED/data/cornell/01
 # (default ../shared beside the repository), an int8 model with random weights
 # (`tfgrasp-quantize random-checkpoint`, converted to int8 calibrated on two Cornell
-# frames), and the runner's default model (pixel-shuffle layout) on two frames.
+# frames), and two pixel-shuffle models: the runner's default (table-surface input,
+# prepared by the host) on one frame, tfgrasp_c24_d_rotmix (mean input) on another.
 # Fails, never skips, when data or QEMU is missing.
 set -euo pipefail
 
@@ -72,7 +73,7 @@ cases=(
   "$model|$cornell/pcd0150d.tiff|"
   "$model|$cornell/pcd0121d.tiff|250,300"
   "$tmp/random.tfg|$cornell/pcd0110d.tiff|"
-  "$repo/weights/tfgrasp_c24_d_rotmix.int8.tfg|$cornell/pcd0137d.tiff|"
+  "$repo/weights/tfgrasp_c24_d_table.int8.tfg|$cornell/pcd0137d.tiff|"
   "$repo/weights/tfgrasp_c24_d_rotmix.int8.tfg|$cornell/pcd0100d.tiff|"
 )
 pids=()

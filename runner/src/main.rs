@@ -32,7 +32,7 @@ use tfgrasp_core::preprocess::Crop;
 use tfgrasp_core::Precision;
 
 /// File name of the shipped default model.
-const DEFAULT_MODEL: &str = "tfgrasp_c24_d_rotmix.int8.tfg";
+const DEFAULT_MODEL: &str = "tfgrasp_c24_d_table.int8.tfg";
 /// Environment variable naming a directory that holds [`DEFAULT_MODEL`].
 const WEIGHTS_ENV: &str = "TFGRASP_WEIGHTS";
 
@@ -105,7 +105,7 @@ struct FirmwareReportArgs {
 
 #[derive(Args)]
 struct ModelArg {
-    /// Model blob (.tfg). Default: tfgrasp_c24_d_rotmix.int8.tfg from the
+    /// Model blob (.tfg). Default: tfgrasp_c24_d_table.int8.tfg from the
     /// directory $TFGRASP_WEIGHTS, else from the workspace's weights/ directory.
     #[arg(long, value_name = "M.tfg")]
     model: Option<PathBuf>,

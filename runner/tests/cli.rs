@@ -342,7 +342,7 @@ fn detect_rgbd_model_with_rgb() {
 #[test]
 fn default_model_comes_from_the_weights_env_dir() {
     let dir = scratch("weights");
-    std::fs::copy(depth_model(), dir.join("tfgrasp_c24_d_rotmix.int8.tfg")).unwrap();
+    std::fs::copy(depth_model(), dir.join("tfgrasp_c24_d_table.int8.tfg")).unwrap();
     let out = Command::new(BIN)
         .args(["detect", s(&cornell("pcd0100d.tiff")), "--json"])
         .env("TFGRASP_WEIGHTS", &dir)
