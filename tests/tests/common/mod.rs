@@ -10,7 +10,7 @@ use tfgrasp_host::blob::AlignedBlob;
 use tfgrasp_quantize::checkpoint;
 use tfgrasp_quantize::convert::build_blob;
 use tfgrasp_quantize::dataset::{list_samples, load_sample, DatasetSpec};
-pub use tfgrasp_testdata::shared;
+use tfgrasp_testdata::shared;
 
 /// A fixture folder under `reference/`.
 pub fn reference(folder: &str) -> PathBuf {
