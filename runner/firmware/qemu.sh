@@ -4,7 +4,7 @@
 #   arena_bytes, stack_bytes, flash_bytes, ram_bytes (and a few details).
 #
 #   runner/firmware/qemu.sh --board mps2-an500 --model M.tfg --frame F [--crop ROW,COL]
-#                           [--rgb RGB] [--grasps N] [--elf FIRMWARE]
+#                           [--rgb RGB | --raw-depth] [--grasps N] [--elf FIRMWARE]
 #
 # Defaults: the embed-24 int8 model of weights/ (TFGRASP_FIRMWARE_MODEL overrides
 # the name) and Cornell pcd0100 from $TFGRASP_SHARED (default ../shared beside the
@@ -12,16 +12,18 @@
 #
 # How it works: the host runner (`tfgrasp firmware image`) writes the model as a
 # flash image (its int8 matrices paired for the DSP kernel: the same values, the
-# same grasps; `--plain-weights` there keeps the stored layout) and the frame as `tfgrasp detect` prepares it (crop, hole filling,
-# normalisation) as a frame image; QEMU loads both at the fixed addresses of the
+# same grasps; `--plain-weights` there keeps the stored layout) and the frame as a
+# frame image: as `tfgrasp detect` prepares it (crop, hole filling, normalisation),
+# or with --raw-depth the whole depth frame in metres, which the firmware crops,
+# fills and normalises itself (phase "prepare"); QEMU loads both at the fixed addresses of the
 # board's memory.x (-device loader), runs the firmware with semihosting, and
 # `tfgrasp firmware report` turns its output into the JSON line.
 #
 # Instructions: QEMU runs with `-icount shift=0` (virtual time advances 1 ns per
 # instruction); the firmware counts SysTick ticks (25 MHz: one per 40
 # instructions), including wraps, and calibrates the ratio with a loop of known
-# length. "instructions" is the sum over set_input, the forward pass and
-# post-processing; "instructions_by_phase" splits it.
+# length. "instructions" is the sum over set_input (or prepare), the forward pass
+# and post-processing; "instructions_by_phase" splits it.
 set -euo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
@@ -33,6 +35,7 @@ model=
 frame=
 rgb=
 crop=
+raw_depth=
 elf=
 grasps=5
 
@@ -48,6 +51,7 @@ while [ $# -gt 0 ]; do
     --frame) frame=$2; shift 2 ;;
     --rgb) rgb=$2; shift 2 ;;
     --crop) crop=$2; shift 2 ;;
+    --raw-depth) raw_depth=--raw-depth; shift ;;
     --grasps) grasps=$2; shift 2 ;;
     --elf) elf=$2; shift 2 ;;
     -h|--help) usage ;;
@@ -80,7 +84,7 @@ fi
 
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
-"$tfgrasp" firmware image --model "$model" ${crop:+--crop "$crop"} ${rgb:+--rgb "$rgb"} \
+"$tfgrasp" firmware image --model "$model" ${crop:+--crop "$crop"} ${rgb:+--rgb "$rgb"} $raw_depth \
   --blob-out "$tmp/blob.img" --frame-out "$tmp/frame.img" "$frame"
 
 status=0

@@ -10,8 +10,11 @@
 # overrides the file name) on Cornell frames of $TFGRASP_SHARED/data/cornell/01
 # (default ../shared beside the repository), an int8 model with random weights
 # (`tfgrasp-quantize random-checkpoint`, converted to int8 calibrated on two Cornell
-# frames), and two pixel-shuffle models: the runner's default (table-surface input,
-# prepared by the host) on one frame, tfgrasp_c24_d_rotmix (mean input) on another.
+# frames), and two pixel-shuffle models: the runner's default (table-surface input)
+# on a Cornell frame and on a simulated frame with holes (`tfgrasp sim
+# --export-dataset`, a training seed), both handed over whole (`--raw-depth`: the
+# firmware crops, fills and normalises them), and tfgrasp_c24_d_rotmix (mean input)
+# on another Cornell frame.
 # Fails, never skips, when data or QEMU is missing.
 set -euo pipefail
 
@@ -43,21 +46,24 @@ quantize=$repo/target/release/tfgrasp-quantize
 "$quantize" random-checkpoint --seed 7 -o "$tmp/random.safetensors" >/dev/null
 "$quantize" convert "$tmp/random.safetensors" --precision int8 --method minmax \
   --calibrate "cornell:$shared/data/cornell" --calibration-images 2 -o "$tmp/random.tfg" >/dev/null
+"$TFGRASP_BIN" sim --scenes 1 --seed 1000000 --export-dataset "$tmp/sim" >/dev/null
 
 grasps_of() {
   grep -o '"grasps":\[[^]]*\]' <<<"$1" || echo "no grasps in: $1"
 }
 
-# check M F [CROP]: compares one case; prints its report line, fails on a mismatch.
+# check M F [CROP] [raw]: compares one case; prints its report line, fails on a
+# mismatch. With "raw" the firmware prepares the frame itself.
 check() {
-  local m=$1 f=$2 crop=${3:-} fw host
-  fw=$("$here/qemu.sh" --board "$board" --elf "$elf" --model "$m" --frame "$f" ${crop:+--crop "$crop"})
+  local m=$1 f=$2 crop=${3:-} raw=${4:+--raw-depth} fw host
+  fw=$("$here/qemu.sh" --board "$board" --elf "$elf" --model "$m" --frame "$f" ${crop:+--crop "$crop"} $raw)
   host=$("$TFGRASP_BIN" detect --json --model "$m" ${crop:+--crop "$crop"} "$f")
   local name
-  name="$(basename "$m") $(basename "$f")${crop:+ crop $crop}"
+  name="$(basename "$m") $(basename "$f")${crop:+ crop $crop}${raw:+ prepared on the device}"
   if [ "$(grasps_of "$fw")" = "$(grasps_of "$host")" ]; then
     echo "ok   $name: $(grasps_of "$fw" | grep -o '"row"' | wc -l) grasp(s) equal," \
-      "$(grep -o '"instructions":[0-9]*' <<<"$fw" | cut -d: -f2) instructions"
+      "$(grep -o '"instructions":[0-9]*' <<<"$fw" | cut -d: -f2) instructions" \
+      "$(grep -o '"prepare":[0-9]*' <<<"$fw" | sed 's/"prepare":/(prepare: /; s/$/)/')"
   else
     echo "FAIL $name"
     echo "  firmware: $(grasps_of "$fw")"
@@ -73,13 +79,14 @@ cases=(
   "$model|$cornell/pcd0150d.tiff|"
   "$model|$cornell/pcd0121d.tiff|250,300"
   "$tmp/random.tfg|$cornell/pcd0110d.tiff|"
-  "$repo/weights/tfgrasp_c24_d_table.int8.tfg|$cornell/pcd0137d.tiff|"
+  "$repo/weights/tfgrasp_c24_d_table.int8.tfg|$cornell/pcd0137d.tiff||raw"
+  "$repo/weights/tfgrasp_c24_d_table.int8.tfg|$tmp/sim/pcd0000d.tiff||raw"
   "$repo/weights/tfgrasp_c24_d_rotmix.int8.tfg|$cornell/pcd0100d.tiff|"
 )
 pids=()
 for i in "${!cases[@]}"; do
-  IFS='|' read -r m f crop <<<"${cases[$i]}"
-  check "$m" "$f" "$crop" >"$tmp/case$i.txt" 2>&1 &
+  IFS='|' read -r m f crop raw <<<"${cases[$i]}"
+  check "$m" "$f" "$crop" "$raw" >"$tmp/case$i.txt" 2>&1 &
   pids+=($!)
 done
 failed=0

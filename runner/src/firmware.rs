@@ -1,5 +1,5 @@
 //! The host side of the microcontroller firmware (`runner/firmware`): the
-//! images the flasher writes (model blob, prepared frame), the parsing of the
+//! images the flasher writes (model blob, frame), the parsing of the
 //! firmware's report.
 //!
 //! Image layout (the firmware's `image` module reads it): a 64-byte header,
@@ -8,7 +8,11 @@
 //! | image | magic | fields after the magic | payload |
 //! |---|---|---|---|
 //! | blob  | `TFGB` | payload bytes | the `.tfg` blob |
-//! | frame | `TFGF` | version (1), crop top, crop left, f32 count | the prepared input, f32 LE |
+//! | frame | `TFGF` | version 1, crop top, crop left, f32 count | the prepared input, f32 LE |
+//! | frame | `TFGF` | version 2, crop top, crop left, width, height | the depth frame in metres, f32 LE (NaN for holes) |
+//!
+//! A version-1 frame was prepared on the host; the firmware crops, fills and
+//! normalises a version-2 frame itself, as a camera's frame buffer would hand it over.
 
 use std::collections::BTreeMap;
 
@@ -26,8 +30,10 @@ use crate::pipeline::{crop_for, DetectError, DetectOptions};
 
 /// Bytes of an image header.
 pub const HEADER: usize = 64;
-/// Version of the frame image.
-pub const FRAME_VERSION: u32 = 1;
+/// Version of the frame image that holds a prepared input.
+pub const PREPARED_FRAME_VERSION: u32 = 1;
+/// Version of the frame image that holds a whole depth frame.
+pub const DEPTH_FRAME_VERSION: u32 = 2;
 
 fn header(magic: &[u8; 4], fields: &[u32]) -> Vec<u8> {
     let mut out = vec![0u8; HEADER];
@@ -120,18 +126,34 @@ pub fn blob_image(blob: &[u8]) -> Vec<u8> {
     out
 }
 
-/// The frame image: header (crop corner, value count) and the input values.
+/// The frame image of a prepared input: header (crop corner, value count)
+/// and the input values.
 pub fn frame_image(crop: Crop, input: &[f32]) -> Vec<u8> {
-    let mut out = header(
-        b"TFGF",
-        &[
-            FRAME_VERSION,
-            crop.top as u32,
-            crop.left as u32,
-            input.len() as u32,
-        ],
-    );
-    for v in input {
+    let fields = [
+        PREPARED_FRAME_VERSION,
+        crop.top as u32,
+        crop.left as u32,
+        input.len() as u32,
+    ];
+    with_values(header(b"TFGF", &fields), input)
+}
+
+/// The frame image of a whole depth frame, for the firmware to prepare:
+/// header (crop corner, frame size) and the depths in metres.
+pub fn depth_frame_image(crop: Crop, depth: &DepthImage) -> Vec<u8> {
+    let fields = [
+        DEPTH_FRAME_VERSION,
+        crop.top as u32,
+        crop.left as u32,
+        depth.width as u32,
+        depth.height as u32,
+    ];
+    with_values(header(b"TFGF", &fields), &depth.metres)
+}
+
+fn with_values(mut out: Vec<u8>, values: &[f32]) -> Vec<u8> {
+    out.reserve(4 * values.len());
+    for v in values {
         out.extend_from_slice(&v.to_le_bytes());
     }
     out
@@ -276,6 +298,25 @@ mod tests {
         assert_eq!([field(0), field(1), field(2), field(3)], [1, 7, 9, 2]);
         assert_eq!(f.len(), HEADER + 8);
         assert_eq!(&f[HEADER..HEADER + 4], &1.5f32.to_le_bytes());
+
+        let depth = DepthImage {
+            width: 3,
+            height: 2,
+            metres: vec![0.5, f32::NAN, 0.75, 1.0, 1.25, 1.5],
+        };
+        let d = depth_frame_image(Crop { top: 1, left: 2 }, &depth);
+        let field = |i: usize| u32::from_le_bytes(d[4 + 4 * i..8 + 4 * i].try_into().unwrap());
+        assert_eq!(&d[..4], b"TFGF");
+        assert_eq!(
+            [field(0), field(1), field(2), field(3), field(4)],
+            [2, 1, 2, 3, 2]
+        );
+        assert_eq!(d.len(), HEADER + 6 * 4);
+        let at = |i: usize| {
+            f32::from_le_bytes(d[HEADER + 4 * i..HEADER + 4 * i + 4].try_into().unwrap())
+        };
+        assert!(at(1).is_nan());
+        assert_eq!(at(5), 1.5);
     }
 
     #[test]

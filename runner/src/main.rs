@@ -23,7 +23,7 @@ use tfgrasp::firmware;
 use tfgrasp::focus;
 use tfgrasp::frame::{self, DepthImage, FrameError, RgbImage};
 use tfgrasp::pipeline::{
-    self, phase_name, DetectOptions, Detector, FrameResult, Timings, MAP_SIDE, MAX_GRASPS,
+    self, crop_for, phase_name, DetectOptions, Detector, FrameResult, Timings, MAP_SIDE, MAX_GRASPS,
 };
 use tfgrasp::profile::ProfileParams;
 use tfgrasp::sim::{self, SimConfig};
@@ -59,7 +59,8 @@ enum Command {
 
 #[derive(Subcommand)]
 enum FirmwareCommand {
-    /// Write the flash image of a model and the frame image of a prepared frame.
+    /// Write the flash image of a model and the image of a frame (prepared, or
+    /// the depth frame itself with `--raw-depth`).
     Image(FirmwareImageArgs),
     /// Turn the firmware's semihosting output into one JSON line.
     Report(FirmwareReportArgs),
@@ -73,11 +74,15 @@ struct FirmwareImageArgs {
     #[arg(value_name = "FRAME")]
     frame: PathBuf,
     /// RGB frame, for RGB-D models.
-    #[arg(long, value_name = "RGB")]
+    #[arg(long, value_name = "RGB", conflicts_with = "raw_depth")]
     rgb: Option<PathBuf>,
     /// Centre of the 224x224 window, as for `detect`.
     #[arg(long, value_name = "ROW,COL", value_parser = parse_crop, allow_hyphen_values = true)]
     crop: Option<(i64, i64)>,
+    /// Write the depth frame itself (metres, with the crop's corner), so that the
+    /// firmware crops, fills holes and normalises it on the device (depth models).
+    #[arg(long)]
+    raw_depth: bool,
     /// Where to write the blob image.
     #[arg(long, value_name = "FILE")]
     blob_out: PathBuf,
@@ -481,9 +486,21 @@ fn firmware_image(args: &FirmwareImageArgs) -> Result<()> {
         crop_centre: args.crop,
         ..DetectOptions::default()
     };
-    let (crop, input) =
-        firmware::prepared_input(detector.model().config(), &depth, rgb.as_ref(), &opts)
+    let config = detector.model().config();
+    let frame = if args.raw_depth {
+        if config.in_chans != 1 {
+            bail!(
+                "--raw-depth takes a depth model; this one has {} input channels",
+                config.in_chans
+            );
+        }
+        let crop = crop_for(&depth, &opts).with_context(|| args.frame.display().to_string())?;
+        firmware::depth_frame_image(crop, &depth)
+    } else {
+        let (crop, input) = firmware::prepared_input(config, &depth, rgb.as_ref(), &opts)
             .with_context(|| args.frame.display().to_string())?;
+        firmware::frame_image(crop, &input)
+    };
     let write = |out: &Path, bytes: Vec<u8>| {
         std::fs::write(out, bytes).with_context(|| format!("cannot write {}", out.display()))
     };
@@ -493,7 +510,7 @@ fn firmware_image(args: &FirmwareImageArgs) -> Result<()> {
         firmware::paired_blob(&blob).with_context(|| path.display().to_string())?
     };
     write(&args.blob_out, firmware::blob_image(&blob))?;
-    write(&args.frame_out, firmware::frame_image(crop, &input))
+    write(&args.frame_out, frame)
 }
 
 fn firmware_report(args: &FirmwareReportArgs) -> Result<()> {

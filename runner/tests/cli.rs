@@ -755,6 +755,79 @@ fn channel_and_size_mismatches_exit_2() {
         run(&["sim", "--model", s(rgbd_model()), "--scenes", "1"]),
         "depth only",
     );
+    // The firmware prepares depth frames only.
+    let (blob, frame) = (dir.join("blob.img"), dir.join("frame.img"));
+    fails_with(
+        run(&[
+            "firmware",
+            "image",
+            "--model",
+            s(rgbd_model()),
+            s(&depth),
+            "--raw-depth",
+            "--blob-out",
+            s(&blob),
+            "--frame-out",
+            s(&frame),
+        ]),
+        "--raw-depth takes a depth model",
+    );
+}
+
+#[test]
+fn firmware_frame_images_hold_the_prepared_input_or_the_depth_frame() {
+    let dir = scratch("firmware_image");
+    let depth = cornell("pcd0121d.tiff");
+    let field = |image: &[u8], i: usize| {
+        u32::from_le_bytes(image[4 + 4 * i..8 + 4 * i].try_into().unwrap())
+    };
+    let image = |raw: bool| {
+        let (blob, frame) = (dir.join("blob.img"), dir.join("frame.img"));
+        let mut args = vec![
+            "firmware",
+            "image",
+            "--model",
+            s(depth_model_int8()),
+            "--crop",
+            "250,300",
+            "--blob-out",
+            s(&blob),
+            "--frame-out",
+            s(&frame),
+            s(&depth),
+        ];
+        if raw {
+            args.push("--raw-depth");
+        }
+        ok(run(&args));
+        (std::fs::read(blob).unwrap(), std::fs::read(frame).unwrap())
+    };
+    let (blob, prepared) = image(false);
+    assert_eq!(&blob[..4], b"TFGB");
+    assert_eq!(field(&blob, 0) as usize, blob.len() - 64);
+    // Version 1: the crop's corner (centre 250,300) and the 224x224 input.
+    assert_eq!(&prepared[..4], b"TFGF");
+    let corner = [field(&prepared, 1), field(&prepared, 2)];
+    assert_eq!(corner, [138, 188]);
+    assert_eq!([field(&prepared, 0), field(&prepared, 3)], [1, 224 * 224]);
+    assert_eq!(prepared.len(), 64 + 4 * 224 * 224);
+    // Version 2: the same corner, the frame's size and its depths in metres.
+    let (_, raw) = image(true);
+    assert_eq!([field(&raw, 1), field(&raw, 2)], corner);
+    assert_eq!(
+        [field(&raw, 0), field(&raw, 3), field(&raw, 4)],
+        [2, 640, 480]
+    );
+    assert_eq!(raw.len(), 64 + 4 * 640 * 480);
+    let metres: Vec<f32> = raw[64..]
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+        .collect();
+    let decoded = tfgrasp::frame::load_depth(&depth).unwrap();
+    assert!(metres
+        .iter()
+        .zip(&decoded.metres)
+        .all(|(a, b)| a.to_bits() == b.to_bits()));
 }
 
 /// Runs the binary with `args`, closing stdout after `lines` lines (`| head -n LINES`).

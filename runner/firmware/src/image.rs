@@ -1,5 +1,5 @@
-//! The model blob and the prepared frame, where the flasher wrote them, and
-//! the size of the linked image.
+//! The model blob and the frame, where the flasher wrote them, and the size
+//! of the linked image.
 //!
 //! Both images start with a 64-byte header: a 4-byte magic, then
 //! little-endian u32 fields; the payload follows at offset 64.
@@ -7,7 +7,8 @@
 //! | image | magic | fields after the magic | payload |
 //! |---|---|---|---|
 //! | blob  | `TFGB` | payload bytes | the `.tfg` blob |
-//! | frame | `TFGF` | version (1), crop top, crop left, f32 count | the prepared input, f32 |
+//! | frame | `TFGF` | version 1, crop top, crop left, f32 count | the prepared input, f32 |
+//! | frame | `TFGF` | version 2, crop top, crop left, width, height | the depth frame in metres, f32 (NaN for holes) |
 
 /// Bytes of each image's header.
 const HEADER: usize = 64;
@@ -34,6 +35,8 @@ pub enum ImageError {
     TooLong(&'static str),
     /// A frame image of another version.
     Version(u32),
+    /// A depth frame whose size does not fit the address space.
+    Size,
 }
 
 impl core::fmt::Display for ImageError {
@@ -41,7 +44,8 @@ impl core::fmt::Display for ImageError {
         match self {
             Self::Missing(what) => write!(f, "no {what} image loaded at its address"),
             Self::TooLong(what) => write!(f, "the {what} image is larger than its region"),
-            Self::Version(v) => write!(f, "frame image version {v}, expected 1"),
+            Self::Version(v) => write!(f, "frame image version {v}, expected 1 or 2"),
+            Self::Size => f.write_str("the depth frame's width x height overflows"),
         }
     }
 }
@@ -90,34 +94,62 @@ pub fn blob() -> Result<&'static [u8], ImageError> {
     payload(bytes, b"TFGB", field(bytes, 0) as usize, "model")
 }
 
-/// A prepared frame: the network input and the crop it came from.
+/// What the frame buffer holds.
+pub enum Pixels {
+    /// The network input, prepared by the host: `C_in x 224 x 224` values.
+    Prepared(&'static [f32]),
+    /// The depth frame itself, `width x height` depths in metres (NaN, zero
+    /// or infinite for holes), for the device to crop and prepare.
+    Depth {
+        /// Depths, row-major.
+        metres: &'static [f32],
+        /// Columns.
+        width: usize,
+        /// Rows.
+        height: usize,
+    },
+}
+
+/// A frame and the corner of the 224x224 crop the grasps are reported in.
 pub struct Frame {
     /// The crop window's top row in the frame.
     pub top: u32,
     /// The crop window's left column in the frame.
     pub left: u32,
-    /// `C_in x 224 x 224` normalised values.
-    pub values: &'static [f32],
+    /// The frame's values.
+    pub pixels: Pixels,
 }
 
-/// The prepared frame in the frame buffer.
+/// The frame in the frame buffer.
 pub fn frame() -> Result<Frame, ImageError> {
     // SAFETY: linker symbols; only their addresses are taken.
     let bytes = region(unsafe { &_frame_start }, unsafe { &_frame_end });
     if bytes.len() < HEADER || &bytes[..4] != b"TFGF" {
         return Err(ImageError::Missing("frame"));
     }
-    let version = field(bytes, 0);
-    if version != 1 {
-        return Err(ImageError::Version(version));
-    }
-    let count = field(bytes, 3) as usize;
-    let data = payload(bytes, b"TFGF", count.saturating_mul(4), "frame")?;
-    Ok(Frame {
-        top: field(bytes, 1),
-        left: field(bytes, 2),
-        values: bytemuck_f32(data),
-    })
+    let (top, left) = (field(bytes, 1), field(bytes, 2));
+    let pixels = match field(bytes, 0) {
+        1 => {
+            let count = field(bytes, 3) as usize;
+            let data = payload(bytes, b"TFGF", count.saturating_mul(4), "frame")?;
+            Pixels::Prepared(bytemuck_f32(data))
+        }
+        2 => {
+            let (width, height) = (field(bytes, 3) as usize, field(bytes, 4) as usize);
+            let bytes_len = width
+                .checked_mul(height)
+                .and_then(|n| n.checked_mul(4))
+                .ok_or(ImageError::Size)?;
+            let data = payload(bytes, b"TFGF", bytes_len, "frame")?;
+            Pixels::Depth {
+                metres: bytemuck_f32(data),
+                width,
+                height,
+            }
+        }
+        version => return Err(ImageError::Version(version)),
+    };
+    Ok(Frame { top, left, pixels })
 }
 
 /// `data` (4-byte aligned: the region starts 64-byte aligned and the payload
@@ -125,7 +157,7 @@ pub fn frame() -> Result<Frame, ImageError> {
 fn bytemuck_f32(data: &'static [u8]) -> &'static [f32] {
     assert!(data.as_ptr().align_offset(4) == 0);
     // SAFETY: aligned (checked above), length a multiple of 4 by construction
-    // in `frame`, and every bit pattern is a valid f32.
+    // in `frame` (4 x a count), and every bit pattern is a valid f32.
     unsafe { core::slice::from_raw_parts(data.as_ptr().cast(), data.len() / 4) }
 }
 

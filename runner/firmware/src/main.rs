@@ -1,5 +1,6 @@
 //! TF-Grasp on a Cortex-M: runs the model blob that lies in flash on the
-//! prepared frame that lies in the frame buffer, and reports the grasps, the
+//! frame that lies in the frame buffer (a depth frame it crops and prepares
+//! itself, or an input the host prepared), and reports the grasps, the
 //! instructions each step took and the memory it used over semihosting.
 //!
 //! The blob and the frame are not built into the image: the flasher writes
@@ -16,7 +17,7 @@
 //! kernels <name>                   (arm-dsp, or portable with `portable-kernels`)
 //! check quantize_row <values>      (see [`selfcheck`]; before the frame)
 //! check map_encoding <values>      (likewise)
-//! phase <name> <ticks>             (set_input, each forward phase, detect)
+//! phase <name> <ticks>             (prepare or set_input, each forward phase, detect)
 //! grasp <row> <col> <angle> <length> <jaw> <quality>   (frame pixels)
 //! memory arena=<B> stack=<B> image=<B> blob=<B> ram=<B> frame=<B>
 //! sample <pc>                      (`profile` feature: one per 400,000 instructions)
@@ -40,6 +41,7 @@ use tfgrasp_core::config::ModelConfig;
 use tfgrasp_core::plan::{MemoryPlan, REGION_ALIGN};
 use tfgrasp_core::points::{Observer, Phase};
 use tfgrasp_core::postprocess::PostParams;
+use tfgrasp_core::preprocess::{Crop, DepthFrame};
 use tfgrasp_core::{Engine, Model, Precision};
 
 /// Most grasps one frame can return (the host runner's `MAX_GRASPS`: the
@@ -173,8 +175,33 @@ fn run(out: &mut impl Write) -> Result<(), Failure> {
     writeln!(out, "kernels {}", engine.kernels().name)?;
 
     let t = counter::ticks();
-    engine.set_input(frame.values).map_err(Failure::Engine)?;
-    writeln!(out, "phase set_input {}", counter::ticks() - t)?;
+    let frame_bytes = match frame.pixels {
+        image::Pixels::Prepared(values) => {
+            engine.set_input(values).map_err(Failure::Engine)?;
+            writeln!(out, "phase set_input {}", counter::ticks() - t)?;
+            values.len() * 4
+        }
+        image::Pixels::Depth {
+            metres,
+            width,
+            height,
+        } => {
+            let depth = DepthFrame::Metres {
+                data: metres,
+                width,
+                height,
+            };
+            let crop = Crop {
+                top: frame.top as usize,
+                left: frame.left as usize,
+            };
+            engine
+                .prepare_depth(&depth, crop)
+                .map_err(Failure::Engine)?;
+            writeln!(out, "phase prepare {}", counter::ticks() - t)?;
+            metres.len() * 4
+        }
+    };
 
     let mut phases = PhaseTicks {
         out: &mut *out,
@@ -216,7 +243,7 @@ fn run(out: &mut impl Write) -> Result<(), Failure> {
         image::flash_image_bytes(),
         blob.len(),
         image::static_ram_bytes(),
-        frame.values.len() * 4,
+        frame_bytes,
     )?;
     #[cfg(feature = "profile")]
     for pc in counter::profile::samples() {
