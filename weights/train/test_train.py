@@ -305,3 +305,23 @@ def test_table_surface_recovers_a_curved_table_under_objects():
     on_box[box] = True
     assert np.abs(x[on_box] + 0.03).max() < 1e-5
     assert np.abs(x[~on_box]).max() < 1e-5
+
+
+def test_failure_classes_name_what_would_make_the_grasp_correct():
+    """`failures.failure` names the first fix that makes a wrong grasp correct: a horizontal
+    rectangle 60 x 30 at (100, 100) against grasps at its centre with a wrong angle, a wrong
+    length, both, and one far off it; and a thin rectangle that only its own jaw matches."""
+    import math
+
+    import failures
+
+    rect = pyeval.corners((100.0, 100.0, 0.0, 60.0, 30.0))[None]
+    assert pyeval.correct((100.0, 100.0, 0.0, 60.0, 30.0), rect)
+    assert failures.failure((100.0, 100.0, math.pi / 2, 60.0, 30.0), rect) == "angle"
+    assert failures.failure((100.0, 100.0, 0.0, 6.0, 3.0), rect) == "length"
+    assert failures.failure((100.0, 100.0, math.pi / 2, 6.0, 3.0), rect) == "angle+length"
+    assert failures.failure((100.0, 180.0, 0.0, 60.0, 30.0), rect) == "position(80px)"
+    assert failures.failure(None, rect) == "none"
+    # A jaw far from half the length: only the rectangle's own jaw makes the grasp correct.
+    thin = pyeval.corners((100.0, 100.0, 0.0, 60.0, 4.0))[None]
+    assert failures.failure((100.0, 100.0, 0.0, 60.0, 30.0), thin) == "jaw"
