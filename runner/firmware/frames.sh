@@ -4,7 +4,10 @@
 #   <frame> <instructions> equal|DIFFER
 # then the instructions' minimum, median and maximum. Fails if any frame differs.
 #
-#   runner/firmware/frames.sh [--board mps2-an500|mps3-an547] [--model M.tfg] [FRAME ...]
+#   runner/firmware/frames.sh [--board mps2-an500|mps3-an547] [--model M.tfg] [--raw-depth] [FRAME ...]
+#
+# --raw-depth hands each frame over whole: the firmware crops, fills and normalises it
+# (see qemu.sh); the prepare phase's instructions then follow each frame's count.
 #
 # Defaults: the runner's default model (weights/tfgrasp_c24_d_table.int8.tfg) and
 # every Cornell depth frame of $TFGRASP_SHARED/data/cornell/01 (default ../shared
@@ -16,11 +19,13 @@ repo=$(cd "$here/../.." && pwd)
 shared=${TFGRASP_SHARED:-$repo/../shared}
 board=mps2-an500
 model=$repo/weights/tfgrasp_c24_d_table.int8.tfg
+raw_depth=
 frames=()
 while [ $# -gt 0 ]; do
   case $1 in
     --board) board=$2; shift 2 ;;
     --model) model=$2; shift 2 ;;
+    --raw-depth) raw_depth=--raw-depth; shift ;;
     --*) echo "frames.sh: unknown option $1" >&2; exit 2 ;;
     *) frames+=("$1"); shift ;;
   esac
@@ -45,13 +50,14 @@ grasps_of() {
 counts=()
 failed=0
 for f in "${frames[@]}"; do
-  fw=$("$here/qemu.sh" --board "$board" --elf "$elf" --model "$model" --frame "$f")
+  fw=$("$here/qemu.sh" --board "$board" --elf "$elf" --model "$model" --frame "$f" $raw_depth)
   host=$("$TFGRASP_BIN" detect --json --model "$model" "$f")
   n=$(grep -o '"instructions":[0-9]*' <<<"$fw" | cut -d: -f2)
+  prepare=$(grep -o '"prepare":[0-9]*' <<<"$fw" | sed 's/"prepare":/ prepare /' || true)
   if [ "$(grasps_of "$fw")" = "$(grasps_of "$host")" ]; then
-    echo "$(basename "$f") $n equal"
+    echo "$(basename "$f") $n${prepare} equal"
   else
-    echo "$(basename "$f") $n DIFFER"
+    echo "$(basename "$f") $n${prepare} DIFFER"
     failed=1
   fi
   counts+=("$n")
