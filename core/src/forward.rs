@@ -1625,46 +1625,55 @@ pub(crate) fn run<N: Numerics>(
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `FloatBuild::X86Avx2` only comes with the x86 kernel sets,
         // whose unsafe constructors require AVX2.
-        FloatBuild::X86Avx2 => unsafe { run_avx2::<N>(net, cfg, plan, arena, ctx) },
+        FloatBuild::X86Avx2 => unsafe { avx2_build::run::<N>(net, cfg, plan, arena, ctx) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `FloatBuild::X86Avx512` only comes with the AVX-512 VNNI
         // kernel set, whose unsafe constructor requires AVX-512 F and BW.
-        FloatBuild::X86Avx512 => unsafe { run_avx512::<N>(net, cfg, plan, arena, ctx) },
+        FloatBuild::X86Avx512 => unsafe { avx512_build::run::<N>(net, cfg, plan, arena, ctx) },
     }
 }
 
 /// [`run_body`] compiled with AVX-512 F and BW enabled (16-lane vectors;
-/// same bits as the baseline build, as for [`run_avx2`]).
-///
-/// # Safety
-/// The CPU must support AVX2, AVX-512 F and AVX-512 BW.
+/// same bits as the baseline build, as for [`avx2_build::run`]). A module of
+/// its own, so that the compiler gives this build a codegen unit of its own and
+/// optimises it alongside the others.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,avx512f,avx512bw")]
-unsafe fn run_avx512<N: Numerics>(
-    net: &Network<'_, N::Weight>,
-    cfg: &ModelConfig,
-    plan: &MemoryPlan,
-    arena: &mut [u8],
-    ctx: &mut Ctx<'_>,
-) {
-    run_body::<N>(net, cfg, plan, arena, ctx)
+mod avx512_build {
+    use super::*;
+
+    /// # Safety
+    /// The CPU must support AVX2, AVX-512 F and AVX-512 BW.
+    #[target_feature(enable = "avx2,avx512f,avx512bw")]
+    pub(super) unsafe fn run<N: Numerics>(
+        net: &Network<'_, N::Weight>,
+        cfg: &ModelConfig,
+        plan: &MemoryPlan,
+        arena: &mut [u8],
+        ctx: &mut Ctx<'_>,
+    ) {
+        run_body::<N>(net, cfg, plan, arena, ctx)
+    }
 }
 
 /// [`run_body`] compiled with AVX2 enabled (not FMA: the compiler never fuses
-/// or reorders float operations, so results equal the baseline build's).
-///
-/// # Safety
-/// The CPU must support AVX2.
+/// or reorders float operations, so results equal the baseline build's). A
+/// module of its own for the same reason as [`avx512_build`].
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn run_avx2<N: Numerics>(
-    net: &Network<'_, N::Weight>,
-    cfg: &ModelConfig,
-    plan: &MemoryPlan,
-    arena: &mut [u8],
-    ctx: &mut Ctx<'_>,
-) {
-    run_body::<N>(net, cfg, plan, arena, ctx)
+mod avx2_build {
+    use super::*;
+
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn run<N: Numerics>(
+        net: &Network<'_, N::Weight>,
+        cfg: &ModelConfig,
+        plan: &MemoryPlan,
+        arena: &mut [u8],
+        ctx: &mut Ctx<'_>,
+    ) {
+        run_body::<N>(net, cfg, plan, arena, ctx)
+    }
 }
 
 /// The forward pass; everything it calls is inlined into it, so that each
