@@ -35,7 +35,10 @@ esac
 model=$repo/weights/${TFGRASP_FIRMWARE_MODEL:-trained_c24_d_cornell01.int8.tfg}
 [ -f "$model" ] || { echo "test.sh: model missing: $model" >&2; exit 1; }
 
-(cd "$repo" && cargo build --release --quiet -p tfgrasp -p tfgrasp-quantize)
+# The host tools, built as the test command builds them: `cargo build -p` would
+# resolve other features (the tests' dev-dependencies enable serde's `alloc`) and
+# rebuild everything from serde up, where after CI's test step this builds nothing.
+(cd "$repo" && cargo test --workspace --release --no-run --quiet)
 (cd "$here" && cargo build --release --quiet --target "$target")
 export TFGRASP_BIN=$repo/target/release/tfgrasp
 elf=$here/target/$target/release/tfgrasp-firmware
