@@ -10,23 +10,12 @@
 //!   network: one attention head's q, k or v of a window, the MLP's two
 //!   layers in stage 0 and stage 2.
 //!
-//! `cargo bench -p tfgrasp-core --bench int8_bound`
+//! `cargo bench -p tfgrasp-bench --bench int8_bound`
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use tfgrasp_bench::random_i8;
 use tfgrasp_core::kernels::{Kernels, PanelGroup, Panels};
 use tfgrasp_core::network::Matrix;
-
-/// Deterministic pseudo-random bytes.
-fn bytes(n: usize, mut seed: u32) -> Vec<i8> {
-    (0..n)
-        .map(|_| {
-            seed ^= seed << 13;
-            seed ^= seed >> 17;
-            seed ^= seed << 5;
-            (seed >> 24) as i8
-        })
-        .collect()
-}
 
 #[cfg(target_arch = "x86_64")]
 mod pairs {
@@ -70,8 +59,8 @@ fn int8_bound(c: &mut Criterion) {
     }
     let kernels = Kernels::detect();
     for (m, k, n) in [(49, 48, 48), (32, 48, 192), (32, 192, 48), (16, 192, 768)] {
-        let a = bytes(m * k, 1);
-        let w = bytes(n * k, 2);
+        let a = random_i8(m * k, 1);
+        let w = random_i8(n * k, 2);
         let a_scales = vec![0.01f32; m];
         let w_scales = vec![0.02f32; n];
         let plain = Matrix {

@@ -1,27 +1,20 @@
-//! One forward pass per precision and size, on one thread, with the portable
-//! kernels and (on x86-64 with AVX2/FMA/F16C) the AVX2 build of the same
-//! kernels as a same-process comparison. Weights are random but shaped like
-//! the real models: the work is the same.
+//! Inputs for the criterion benchmarks of `tfgrasp-core` (`benches/`): blobs and
+//! matrices of deterministic pseudo-random values, shaped like the real models'.
+//!
+//! A crate of its own so that criterion, a dev-dependency here, stays out of
+//! `cargo test --workspace`: no target of this crate is built in test mode.
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use tfgrasp_core::blob::{encoded_len, write_blob, DType, Header, Precision, TensorData};
-use tfgrasp_core::config::MAP_PIXELS;
-use tfgrasp_core::kernels::Kernels;
 use tfgrasp_core::network::tensor_specs;
 use tfgrasp_core::points::POINT_COUNT;
-use tfgrasp_core::{Engine, Model, ModelConfig};
+use tfgrasp_core::ModelConfig;
 
 /// A blob of `cfg` at `precision` with deterministic pseudo-random weights.
-fn random_blob(cfg: &ModelConfig, precision: Precision) -> (Vec<u128>, usize) {
+pub fn random_blob(cfg: &ModelConfig, precision: Precision) -> (Vec<u128>, usize) {
     let mut specs = Vec::new();
     tensor_specs(cfg, precision, |s| specs.push(s));
     let mut seed = 0x9e37_79b9_u32;
-    let mut next = move || {
-        seed ^= seed << 13;
-        seed ^= seed >> 17;
-        seed ^= seed << 5;
-        (seed as f32 / u32::MAX as f32) - 0.5
-    };
+    let mut next = move || (xorshift32(&mut seed) as f32 / u32::MAX as f32) - 0.5;
     enum Owned {
         F32(Vec<f32>),
         F16(Vec<half::f16>),
@@ -78,36 +71,17 @@ fn random_blob(cfg: &ModelConfig, precision: Precision) -> (Vec<u128>, usize) {
     (words, len)
 }
 
-fn forward(c: &mut Criterion) {
-    let mut group = c.benchmark_group("forward");
-    group.sample_size(10);
-    for cfg in [ModelConfig::DEPTH_C48, ModelConfig::DEPTH_C24] {
-        for precision in [Precision::F32, Precision::F16, Precision::Int8] {
-            let (words, len) = random_blob(&cfg, precision);
-            let model = Model::from_bytes(&bytemuck::cast_slice(&words)[..len]).unwrap();
-            let mut arena = vec![0u8; model.plan().arena_bytes()];
-            let input: Vec<f32> = (0..MAP_PIXELS)
-                .map(|i| ((i % 224) as f32 / 112.0) - 1.0)
-                .collect();
-            for kernels in Kernels::supported() {
-                let mut engine = Engine::new(&model, &mut arena).unwrap();
-                engine.set_kernels(kernels);
-                engine.set_input(&input).unwrap();
-                let id = format!(
-                    "c{}/{:?}/{} ({} B working memory)",
-                    cfg.embed_dim,
-                    precision,
-                    kernels.name,
-                    model.plan().working_bytes()
-                );
-                group.bench_function(BenchmarkId::from_parameter(id), |b| {
-                    b.iter(|| engine.infer().unwrap())
-                });
-            }
-        }
-    }
-    group.finish();
+/// `n` deterministic pseudo-random int8 values from `seed` (non-zero).
+pub fn random_i8(n: usize, mut seed: u32) -> Vec<i8> {
+    (0..n)
+        .map(|_| (xorshift32(&mut seed) >> 24) as i8)
+        .collect()
 }
 
-criterion_group!(benches, forward);
-criterion_main!(benches);
+/// The next value of Marsaglia's 32-bit xorshift generator.
+fn xorshift32(state: &mut u32) -> u32 {
+    *state ^= *state << 13;
+    *state ^= *state >> 17;
+    *state ^= *state << 5;
+    *state
+}
