@@ -356,8 +356,10 @@ fn helper_encodes_as_the_crate_writer_and_loads() {
 }
 
 /// Without the `float` feature (the firmware's int8-only build) f32 and fp16 blobs
-/// are refused with their own error; with it every precision loads. `.ci/run` runs
-/// this test both ways.
+/// are refused with their own error; with it every precision loads. The test
+/// command runs it with the feature; `cargo test -p tfgrasp-core
+/// --no-default-features --test blob_errors int8_only` runs it without, and
+/// `.ci/run` checks the refusal on the firmware itself (`runner/firmware/test.sh`).
 #[test]
 fn int8_only_builds_refuse_float_blobs() {
     for precision in [Precision::F32, Precision::F16, Precision::Int8] {

@@ -14,7 +14,8 @@
 # on a Cornell frame and on a simulated frame with holes (`tfgrasp sim
 # --export-dataset`, a training seed), both handed over whole (`--raw-depth`: the
 # firmware crops, fills and normalises them), and tfgrasp_c24_d_rotmix (mean input)
-# on another Cornell frame.
+# on another Cornell frame. The firmware's int8-only core must refuse a float (fp16)
+# model with its typed error.
 # Fails, never skips, when data or QEMU is missing.
 set -euo pipefail
 
@@ -92,9 +93,31 @@ for i in "${!cases[@]}"; do
   check "$m" "$f" "$crop" "$raw" >"$tmp/case$i.txt" 2>&1 &
   pids+=($!)
 done
+
+# refuse M: the firmware's core is int8 only (no `float` feature), so a float model
+# must be refused with the engine's typed error, not run.
+refuse() {
+  local m=$1 out
+  if out=$("$here/qemu.sh" --board "$board" --elf "$elf" --model "$m" --frame "$cornell/pcd0100d.tiff" 2>&1); then
+    echo "FAIL $(basename "$m"): the int8-only firmware ran a float model"
+    return 1
+  fi
+  if grep -q 'runs int8 models only' <<<"$out"; then
+    echo "ok   $(basename "$m") refused: $(grep -o 'error .*' <<<"$out" | head -1)"
+  else
+    echo "FAIL $(basename "$m"): not refused as a float model:"
+    echo "$out"
+    return 1
+  fi
+}
+refuse "$repo/weights/tfgrasp_c24_d_table.f16.tfg" >"$tmp/refuse.txt" 2>&1 &
+refuse_pid=$!
+
 failed=0
 for i in "${!cases[@]}"; do
   wait "${pids[$i]}" || failed=1
   cat "$tmp/case$i.txt"
 done
+wait "$refuse_pid" || failed=1
+cat "$tmp/refuse.txt"
 exit $failed
