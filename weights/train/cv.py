@@ -110,6 +110,12 @@ RECIPES = {
                              "--shuffle", "--lr", "3e-4", "--warmup", "300", "--sim-scenes",
                              "2000", "--sim-fraction", "0.5",
                              "--init", str(HERE / "runs" / "boxes300_e48.pt")],
+    # c24s-rot-mix-boxinit-table at embed 48 (c48s-rot-mix-boxinit on the table-surface input).
+    "c48s-rot-mix-boxinit-table": ["--embed", "48", "--steps", "3000", "--input-scale", "10",
+                                   "--shuffle", "--lr", "3e-4", "--warmup", "300",
+                                   "--sim-scenes", "2000", "--sim-fraction", "0.5",
+                                   "--init", str(HERE / "runs" / "boxes300_e48.pt"),
+                                   "--input", "table"],
     "c48-mix": ["--embed", "48", "--steps", "3000", "--bf16", "--sim-scenes", "2000",
                 "--sim-fraction", "0.5"],
 }
