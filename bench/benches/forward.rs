@@ -15,8 +15,8 @@ fn forward(c: &mut Criterion) {
     group.sample_size(10);
     for cfg in [ModelConfig::DEPTH_C48, ModelConfig::DEPTH_C24] {
         for precision in [Precision::F32, Precision::F16, Precision::Int8] {
-            let (words, len) = random_blob(&cfg, precision);
-            let model = Model::from_bytes(&bytemuck::cast_slice(&words)[..len]).unwrap();
+            let blob = random_blob(&cfg, precision);
+            let model = Model::from_bytes(blob.as_bytes()).unwrap();
             let mut arena = vec![0u8; model.plan().arena_bytes()];
             let input: Vec<f32> = (0..MAP_PIXELS)
                 .map(|i| ((i % 224) as f32 / 112.0) - 1.0)

@@ -4,50 +4,35 @@
 //! A crate of its own so that criterion, a dev-dependency here, stays out of
 //! `cargo test --workspace`: no target of this crate is built in test mode.
 
-use tfgrasp_core::blob::{encoded_len, write_blob, DType, Header, Precision, TensorData};
+use tfgrasp_core::blob::{DType, Header, Precision};
 use tfgrasp_core::network::tensor_specs;
 use tfgrasp_core::points::POINT_COUNT;
 use tfgrasp_core::ModelConfig;
+use tfgrasp_host::blob::{AlignedBlob, OwnedTensor};
 
 /// A blob of `cfg` at `precision` with deterministic pseudo-random weights.
-pub fn random_blob(cfg: &ModelConfig, precision: Precision) -> (Vec<u128>, usize) {
+pub fn random_blob(cfg: &ModelConfig, precision: Precision) -> AlignedBlob {
     let mut specs = Vec::new();
     tensor_specs(cfg, precision, |s| specs.push(s));
     let mut seed = 0x9e37_79b9_u32;
     let mut next = move || (xorshift32(&mut seed) as f32 / u32::MAX as f32) - 0.5;
-    enum Owned {
-        F32(Vec<f32>),
-        F16(Vec<half::f16>),
-        I8(Vec<i8>),
-    }
-    let owned: Vec<([u32; 2], Owned)> = specs
+    let tensors: Vec<([u32; 2], OwnedTensor)> = specs
         .iter()
         .map(|s| {
             let n = s.shape[0] * s.shape[1];
             let scale = 1.0 / (s.shape[1] as f32).sqrt();
             let data = match s.dtype {
-                DType::F32 => Owned::F32((0..n).map(|_| 1.0 + next() * scale).collect()),
-                DType::F16 => Owned::F16(
+                DType::F32 => OwnedTensor::F32((0..n).map(|_| 1.0 + next() * scale).collect()),
+                DType::F16 => OwnedTensor::F16(
                     (0..n)
                         .map(|_| half::f16::from_f32(next() * scale))
                         .collect(),
                 ),
                 DType::I8 | DType::I8Pairs => {
-                    Owned::I8((0..n).map(|_| (next() * 250.0) as i8).collect())
+                    OwnedTensor::I8((0..n).map(|_| (next() * 250.0) as i8).collect())
                 }
             };
             ([s.shape[0] as u32, s.shape[1] as u32], data)
-        })
-        .collect();
-    let tensors: Vec<_> = owned
-        .iter()
-        .map(|(s, d)| {
-            let v = match d {
-                Owned::F32(v) => TensorData::F32(v),
-                Owned::F16(v) => TensorData::F16(v),
-                Owned::I8(v) => TensorData::I8(v),
-            };
-            (*s, v)
         })
         .collect();
     let scales = match precision {
@@ -60,15 +45,7 @@ pub fn random_blob(cfg: &ModelConfig, precision: Precision) -> (Vec<u128>, usize
         activation_scales: scales,
         tensor_count: tensors.len() as u32,
     };
-    let len = encoded_len(&header, &tensors).unwrap();
-    let mut words = vec![0u128; len.div_ceil(16)];
-    write_blob(
-        &header,
-        &tensors,
-        &mut bytemuck::cast_slice_mut(&mut words)[..len],
-    )
-    .unwrap();
-    (words, len)
+    AlignedBlob::encode(&header, &tensors).expect("the specs' shapes are consistent")
 }
 
 /// `n` deterministic pseudo-random int8 values from `seed` (non-zero).

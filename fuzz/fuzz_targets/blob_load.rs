@@ -13,13 +13,13 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use tfgrasp_core::blob::{encoded_len, write_blob, DType, Header, Precision, TensorData, MAGIC};
+use tfgrasp_core::blob::{DType, Header, Precision, MAGIC};
 use tfgrasp_core::config::MAP_PIXELS;
 use tfgrasp_core::network::{tensor_specs, Param};
 use tfgrasp_core::points::POINT_COUNT;
 use tfgrasp_core::postprocess::PostParams;
 use tfgrasp_core::{BlobError, Engine, EngineError, ExpandLayout, Model, ModelConfig, Plane};
-use tfgrasp_host::blob::AlignedBlob;
+use tfgrasp_host::blob::{AlignedBlob, OwnedTensor};
 
 /// Marks an input that describes a blob rather than being one.
 const RECIPE: &[u8; 4] = b"GEN\0";
@@ -144,53 +144,37 @@ fn run_recipe(recipe: &[u8]) {
     let cfg = ModelConfig::new(in_chans, 8).with_expand_layout(layout);
     let mut bytes = Xorshift(0x9e37_79b9);
 
-    enum Owned<H> {
-        F32(Vec<f32>),
-        F16(Vec<H>),
-        I8(Vec<i8>),
-        Pairs(Vec<u8>),
-    }
     let mut specs = Vec::new();
     tensor_specs(&cfg, precision, |s| specs.push(s));
-    let owned: Vec<([u32; 2], Owned<_>)> = specs
+    let tensors: Vec<([u32; 2], OwnedTensor)> = specs
         .iter()
         .map(|s| {
             let n = s.shape[0] * s.shape[1];
             let data = match (s.dtype, s.name.param) {
-                (DType::F32, Param::Scales) => Owned::F32(
+                (DType::F32, Param::Scales) => OwnedTensor::F32(
                     (0..n)
                         .map(|_| (1 + bytes.u8() as u32) as f32 / 8192.0)
                         .collect(),
                 ),
-                (DType::F32, _) => Owned::F32(
+                (DType::F32, _) => OwnedTensor::F32(
                     (0..n)
                         .map(|_| (bytes.u8() as i8) as f32 / (64.0 * s.shape[1] as f32).sqrt())
                         .collect(),
                 ),
                 // half::f16 from a small integer (the fuzz crate does not name `half`).
-                (DType::F16, _) => Owned::F16(
+                (DType::F16, _) => OwnedTensor::F16(
                     (0..n)
                         .map(|_| From::from((bytes.u8() % 5) as i8 - 2))
                         .collect(),
                 ),
                 // Any bytes decode as pairs.
-                (DType::I8, _) if paired => Owned::Pairs((0..n).map(|_| bytes.u8()).collect()),
-                (DType::I8, _) => Owned::I8((0..n).map(|_| bytes.u8() as i8).collect()),
+                (DType::I8, _) if paired => {
+                    OwnedTensor::I8Pairs((0..n).map(|_| bytes.u8()).collect())
+                }
+                (DType::I8, _) => OwnedTensor::I8((0..n).map(|_| bytes.u8() as i8).collect()),
                 (DType::I8Pairs, _) => unreachable!("tensor_specs names no pairs"),
             };
             ([s.shape[0] as u32, s.shape[1] as u32], data)
-        })
-        .collect();
-    let tensors: Vec<([u32; 2], TensorData<'_>)> = owned
-        .iter()
-        .map(|(shape, d)| {
-            let data = match d {
-                Owned::F32(v) => TensorData::F32(v),
-                Owned::F16(v) => TensorData::F16(v),
-                Owned::I8(v) => TensorData::I8(v),
-                Owned::Pairs(v) => TensorData::I8Pairs(v),
-            };
-            (*shape, data)
         })
         .collect();
     let mut header = Header {
@@ -205,10 +189,7 @@ fn run_recipe(recipe: &[u8]) {
             header.activation_scales.push(s).expect("POINT_COUNT fits");
         }
     }
-    let len = encoded_len(&header, &tensors).expect("specs are consistent");
-    let mut out = vec![0u8; len];
-    assert_eq!(write_blob(&header, &tensors, &mut out), Ok(len));
-    let blob = AlignedBlob::from_bytes(&out);
+    let blob = AlignedBlob::encode(&header, &tensors).expect("specs are consistent");
     let model = Model::from_bytes(blob.as_bytes()).expect("the writer's blob loads");
     assert_eq!(model.precision(), precision);
     assert_eq!(*model.config(), cfg);

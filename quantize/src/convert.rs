@@ -2,34 +2,17 @@
 //!
 //! The canonical tensor order and shapes come from `tfgrasp_core::network::tensor_specs`;
 //! this module only finds each tensor in the checkpoint, converts it and hands
-//! the list to `tfgrasp_core::blob::write_blob`.
+//! the list to `tfgrasp_host::blob::AlignedBlob::encode` (the core's `write_blob`).
 
 use anyhow::{bail, Context, Result};
 use half::f16;
-use tfgrasp_core::blob::{self, DType, Header, Precision, TensorData};
+use tfgrasp_core::blob::{DType, Header, Precision};
 use tfgrasp_core::network::{tensor_specs, Module, Param, TensorSpec};
 use tfgrasp_core::points::POINT_COUNT;
 use tfgrasp_core::ModelConfig;
-use tfgrasp_host::blob::AlignedBlob;
+use tfgrasp_host::blob::{AlignedBlob, OwnedTensor};
 
 use crate::checkpoint::Checkpoint;
-
-/// One converted tensor.
-enum Owned {
-    F32(Vec<f32>),
-    F16(Vec<f16>),
-    I8(Vec<i8>),
-}
-
-impl Owned {
-    fn view(&self) -> TensorData<'_> {
-        match self {
-            Self::F32(v) => TensorData::F32(v),
-            Self::F16(v) => TensorData::F16(v),
-            Self::I8(v) => TensorData::I8(v),
-        }
-    }
-}
 
 /// Symmetric per-row int8 quantisation: each row's scale is its largest
 /// magnitude over 127 (1.0 for an all-zero row).
@@ -90,7 +73,7 @@ pub fn build_blob(
 ) -> Result<AlignedBlob> {
     let mut specs = Vec::new();
     tensor_specs(cfg, precision, |s| specs.push(s));
-    let mut owned: Vec<([u32; 2], Owned)> = Vec::with_capacity(specs.len());
+    let mut owned: Vec<([u32; 2], OwnedTensor)> = Vec::with_capacity(specs.len());
     let mut pending_scales: Option<Vec<f32>> = None;
     for spec in &specs {
         let shape = [spec.shape[0] as u32, spec.shape[1] as u32];
@@ -98,17 +81,17 @@ pub fn build_blob(
             let scales = pending_scales
                 .take()
                 .with_context(|| format!("{} without its matrix", spec.name))?;
-            owned.push((shape, Owned::F32(scales)));
+            owned.push((shape, OwnedTensor::F32(scales)));
             continue;
         }
         let values = source_values(ck, spec)?;
         let data = match spec.dtype {
-            DType::F32 => Owned::F32(values),
-            DType::F16 => Owned::F16(values.iter().map(|v| f16::from_f32(*v)).collect()),
+            DType::F32 => OwnedTensor::F32(values),
+            DType::F16 => OwnedTensor::F16(values.iter().map(|v| f16::from_f32(*v)).collect()),
             DType::I8 => {
                 let (q, scales) = quantize_rows(&values, spec.shape[0], spec.shape[1]);
                 pending_scales = Some(scales);
-                Owned::I8(q)
+                OwnedTensor::I8(q)
             }
             DType::I8Pairs => bail!(
                 "{}: the network's tensor list names no paired tensors",
@@ -138,10 +121,5 @@ pub fn build_blob(
         activation_scales: scales,
         tensor_count: owned.len() as u32,
     };
-    let tensors: Vec<([u32; 2], TensorData<'_>)> =
-        owned.iter().map(|(s, d)| (*s, d.view())).collect();
-    let len = blob::encoded_len(&header, &tensors).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut out = AlignedBlob::zeroed(len);
-    blob::write_blob(&header, &tensors, out.as_mut_bytes()).map_err(|e| anyhow::anyhow!("{e}"))?;
-    Ok(out)
+    AlignedBlob::encode(&header, &owned).map_err(|e| anyhow::anyhow!("{e}"))
 }
