@@ -5,10 +5,13 @@
 #
 #   runner/firmware/qemu.sh --board mps2-an500 --model M.tfg --frame F [--crop ROW,COL]
 #                           [--rgb RGB | --raw-depth] [--grasps N] [--elf FIRMWARE]
+#                           [--blob-image IMG] [--frame-image IMG]
 #
 # Defaults: the embed-24 int8 model of weights/ (TFGRASP_FIRMWARE_MODEL overrides
 # the name) and Cornell pcd0100 from $TFGRASP_SHARED (default ../shared beside the
 # repository). Without --elf the firmware is built (cargo build --release).
+# --blob-image / --frame-image load the given bytes instead of the image made from
+# --model / --frame (to check how the firmware treats a damaged image).
 #
 # How it works: the host runner (`tfgrasp firmware image`) writes the model as a
 # flash image (its int8 matrices paired for the DSP kernel: the same values, the
@@ -38,6 +41,8 @@ crop=
 raw_depth=
 elf=
 grasps=5
+blob_image=
+frame_image=
 
 usage() {
   sed -n '2,7p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//' >&2
@@ -54,6 +59,8 @@ while [ $# -gt 0 ]; do
     --raw-depth) raw_depth=--raw-depth; shift ;;
     --grasps) grasps=$2; shift 2 ;;
     --elf) elf=$2; shift 2 ;;
+    --blob-image) blob_image=$2; shift 2 ;;
+    --frame-image) frame_image=$2; shift 2 ;;
     -h|--help) usage ;;
     *) echo "qemu.sh: unknown argument $1" >&2; usage ;;
   esac
@@ -67,7 +74,7 @@ esac
 
 [ -n "$model" ] || model=$repo/weights/${TFGRASP_FIRMWARE_MODEL:-trained_c24_d_cornell01.int8.tfg}
 [ -n "$frame" ] || frame=$shared/data/cornell/01/pcd0100d.tiff
-for f in "$model" "$frame" ${rgb:+"$rgb"}; do
+for f in "$model" "$frame" ${rgb:+"$rgb"} ${blob_image:+"$blob_image"} ${frame_image:+"$frame_image"}; do
   [ -f "$f" ] || { echo "qemu.sh: $f does not exist" >&2; exit 2; }
 done
 command -v qemu-system-arm >/dev/null ||
@@ -86,6 +93,8 @@ tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 "$tfgrasp" firmware image --model "$model" ${crop:+--crop "$crop"} ${rgb:+--rgb "$rgb"} $raw_depth \
   --blob-out "$tmp/blob.img" --frame-out "$tmp/frame.img" "$frame"
+[ -z "$blob_image" ] || cp "$blob_image" "$tmp/blob.img"
+[ -z "$frame_image" ] || cp "$frame_image" "$tmp/frame.img"
 
 status=0
 qemu-system-arm -machine "$board" -cpu "$cpu" -nographic -monitor none -serial none \

@@ -15,7 +15,7 @@
 # --export-dataset`, a training seed), both handed over whole (`--raw-depth`: the
 # firmware crops, fills and normalises them), and tfgrasp_c24_d_rotmix (mean input)
 # on another Cornell frame. The firmware's int8-only core must refuse a float (fp16)
-# model with its typed error.
+# model, and its image reader damaged images, each with its typed error.
 # Fails, never skips, when data or QEMU is missing.
 set -euo pipefail
 
@@ -94,30 +94,53 @@ for i in "${!cases[@]}"; do
   pids+=($!)
 done
 
-# refuse M: the firmware's core is int8 only (no `float` feature), so a float model
-# must be refused with the engine's typed error, not run.
+# refuse NAME MESSAGE QEMU_ARGS...: the firmware must stop with the typed error whose
+# text contains MESSAGE (not run, not panic). Its core is int8 only (no `float`
+# feature), so a float model is refused; a damaged image is refused by the firmware's
+# image reader.
 refuse() {
-  local m=$1 out
-  if out=$("$here/qemu.sh" --board "$board" --elf "$elf" --model "$m" --frame "$cornell/pcd0100d.tiff" 2>&1); then
-    echo "FAIL $(basename "$m"): the int8-only firmware ran a float model"
+  local name=$1 message=$2 out
+  shift 2
+  if out=$("$here/qemu.sh" --board "$board" --elf "$elf" --frame "$cornell/pcd0100d.tiff" "$@" 2>&1); then
+    echo "FAIL $name: the firmware ran"
     return 1
   fi
-  if grep -q 'runs int8 models only' <<<"$out"; then
-    echo "ok   $(basename "$m") refused: $(grep -o 'error .*' <<<"$out" | head -1)"
+  if grep -q "^error .*$message" <<<"$out"; then
+    echo "ok   $name refused: $(grep -o '^error .*' <<<"$out" | head -1)"
   else
-    echo "FAIL $(basename "$m"): not refused as a float model:"
+    echo "FAIL $name: not refused with \"$message\":"
     echo "$out"
     return 1
   fi
 }
-refuse "$repo/weights/tfgrasp_c24_d_table.f16.tfg" >"$tmp/refuse.txt" 2>&1 &
-refuse_pid=$!
+# image MAGIC FIELD0 OUT: a 64-byte image header (FIELD0 as printf escapes of its four
+# little-endian bytes), no payload.
+image() {
+  { printf '%s' "$1"; printf "$2"; head -c 56 /dev/zero; } >"$3"
+}
+image TFGB '\x00\xff\xff\xff' "$tmp/long_blob.img"
+image TFGF '\x03\x00\x00\x00' "$tmp/v3_frame.img"
+head -c 64 /dev/zero >"$tmp/zero.img"
+refusals=(
+  "fp16 model|runs int8 models only|--model|$repo/weights/tfgrasp_c24_d_table.f16.tfg"
+  "blob image longer than its region|model image is larger than its region|--blob-image|$tmp/long_blob.img"
+  "blob image without its magic|no model image loaded|--blob-image|$tmp/zero.img"
+  "frame image of version 3|frame image version 3|--frame-image|$tmp/v3_frame.img"
+)
+refuse_pids=()
+for i in "${!refusals[@]}"; do
+  IFS='|' read -r name message flag file <<<"${refusals[$i]}"
+  refuse "$name" "$message" "$flag" "$file" >"$tmp/refuse$i.txt" 2>&1 &
+  refuse_pids+=($!)
+done
 
 failed=0
 for i in "${!cases[@]}"; do
   wait "${pids[$i]}" || failed=1
   cat "$tmp/case$i.txt"
 done
-wait "$refuse_pid" || failed=1
-cat "$tmp/refuse.txt"
+for i in "${!refusals[@]}"; do
+  wait "${refuse_pids[$i]}" || failed=1
+  cat "$tmp/refuse$i.txt"
+done
 exit $failed

@@ -64,34 +64,36 @@ fn field(bytes: &[u8], index: usize) -> u32 {
     u32::from_le_bytes([bytes[at], bytes[at + 1], bytes[at + 2], bytes[at + 3]])
 }
 
-/// The payload of the image behind `magic` in `bytes`, `len` bytes long.
-fn payload(
+/// `bytes` if it starts with a header of `magic`.
+fn with_header(
     bytes: &'static [u8],
     magic: &[u8; 4],
+    what: &'static str,
+) -> Result<&'static [u8], ImageError> {
+    if bytes.len() < HEADER || &bytes[..4] != magic {
+        return Err(ImageError::Missing(what));
+    }
+    Ok(bytes)
+}
+
+/// The `len` payload bytes after the header of `image` (checked by [`with_header`]).
+fn payload(
+    image: &'static [u8],
     len: usize,
     what: &'static str,
 ) -> Result<&'static [u8], ImageError> {
-    bytes
+    image
         .get(HEADER..)
         .and_then(|p| p.get(..len))
         .ok_or(ImageError::TooLong(what))
-        .and_then(|p| {
-            if &bytes[..4] == magic {
-                Ok(p)
-            } else {
-                Err(ImageError::Missing(what))
-            }
-        })
 }
 
 /// The model blob in flash (64-byte aligned).
 pub fn blob() -> Result<&'static [u8], ImageError> {
     // SAFETY: linker symbols; only their addresses are taken.
-    let bytes = region(unsafe { &_blob_start }, unsafe { &_blob_end });
-    if bytes.len() < HEADER || &bytes[..4] != b"TFGB" {
-        return Err(ImageError::Missing("model"));
-    }
-    payload(bytes, b"TFGB", field(bytes, 0) as usize, "model")
+    let region = region(unsafe { &_blob_start }, unsafe { &_blob_end });
+    let image = with_header(region, b"TFGB", "model")?;
+    payload(image, field(image, 0) as usize, "model")
 }
 
 /// What the frame buffer holds.
@@ -123,24 +125,22 @@ pub struct Frame {
 /// The frame in the frame buffer.
 pub fn frame() -> Result<Frame, ImageError> {
     // SAFETY: linker symbols; only their addresses are taken.
-    let bytes = region(unsafe { &_frame_start }, unsafe { &_frame_end });
-    if bytes.len() < HEADER || &bytes[..4] != b"TFGF" {
-        return Err(ImageError::Missing("frame"));
-    }
-    let (top, left) = (field(bytes, 1), field(bytes, 2));
-    let pixels = match field(bytes, 0) {
+    let region = region(unsafe { &_frame_start }, unsafe { &_frame_end });
+    let image = with_header(region, b"TFGF", "frame")?;
+    let (top, left) = (field(image, 1), field(image, 2));
+    let pixels = match field(image, 0) {
         1 => {
-            let count = field(bytes, 3) as usize;
-            let data = payload(bytes, b"TFGF", count.saturating_mul(4), "frame")?;
+            let count = field(image, 3) as usize;
+            let data = payload(image, count.saturating_mul(4), "frame")?;
             Pixels::Prepared(bytemuck_f32(data))
         }
         2 => {
-            let (width, height) = (field(bytes, 3) as usize, field(bytes, 4) as usize);
-            let bytes_len = width
+            let (width, height) = (field(image, 3) as usize, field(image, 4) as usize);
+            let len = width
                 .checked_mul(height)
                 .and_then(|n| n.checked_mul(4))
                 .ok_or(ImageError::Size)?;
-            let data = payload(bytes, b"TFGF", bytes_len, "frame")?;
+            let data = payload(image, len, "frame")?;
             Pixels::Depth {
                 metres: bytemuck_f32(data),
                 width,
