@@ -76,24 +76,6 @@ check() {
   fi
 }
 
-# The cases run concurrently (QEMU emulates on one thread), each into its own
-# report, printed in order.
-cases=(
-  "$model|$cornell/pcd0100d.tiff|"
-  "$model|$cornell/pcd0150d.tiff|"
-  "$model|$cornell/pcd0121d.tiff|250,300"
-  "$tmp/random.tfg|$cornell/pcd0110d.tiff|"
-  "$repo/weights/tfgrasp_c24_d_table.int8.tfg|$cornell/pcd0137d.tiff||raw"
-  "$repo/weights/tfgrasp_c24_d_table.int8.tfg|$tmp/sim/pcd0000d.tiff||raw"
-  "$repo/weights/tfgrasp_c24_d_rotmix.int8.tfg|$cornell/pcd0100d.tiff|"
-)
-pids=()
-for i in "${!cases[@]}"; do
-  IFS='|' read -r m f crop raw <<<"${cases[$i]}"
-  check "$m" "$f" "$crop" "$raw" >"$tmp/case$i.txt" 2>&1 &
-  pids+=($!)
-done
-
 # refuse NAME MESSAGE QEMU_ARGS...: the firmware must stop with the typed error whose
 # text contains MESSAGE (not run, not panic). Its core is int8 only (no `float`
 # feature), so a float model is refused; a damaged image is refused by the firmware's
@@ -113,6 +95,7 @@ refuse() {
     return 1
   fi
 }
+
 # image MAGIC FIELD0 OUT: a 64-byte image header (FIELD0 as printf escapes of its four
 # little-endian bytes), no payload.
 image() {
@@ -121,26 +104,41 @@ image() {
 image TFGB '\x00\xff\xff\xff' "$tmp/long_blob.img"
 image TFGF '\x03\x00\x00\x00' "$tmp/v3_frame.img"
 head -c 64 /dev/zero >"$tmp/zero.img"
-refusals=(
-  "fp16 model|runs int8 models only|--model|$repo/weights/tfgrasp_c24_d_table.f16.tfg"
-  "blob image longer than its region|model image is larger than its region|--blob-image|$tmp/long_blob.img"
-  "blob image without its magic|no model image loaded|--blob-image|$tmp/zero.img"
-  "frame image of version 3|frame image version 3|--frame-image|$tmp/v3_frame.img"
+
+# Every case and refusal runs concurrently (QEMU emulates on one thread), each into
+# its own report; the reports are printed in order.
+pids=()
+reports=()
+# spawn CMD...: runs CMD in the background into a report of its own.
+spawn() {
+  local report=$tmp/report${#pids[@]}.txt
+  "$@" >"$report" 2>&1 &
+  pids+=($!)
+  reports+=("$report")
+}
+
+# FUNCTION|ARGS...: each firmware run and the function that judges it.
+runs=(
+  "check|$model|$cornell/pcd0100d.tiff|"
+  "check|$model|$cornell/pcd0150d.tiff|"
+  "check|$model|$cornell/pcd0121d.tiff|250,300"
+  "check|$tmp/random.tfg|$cornell/pcd0110d.tiff|"
+  "check|$repo/weights/tfgrasp_c24_d_table.int8.tfg|$cornell/pcd0137d.tiff||raw"
+  "check|$repo/weights/tfgrasp_c24_d_table.int8.tfg|$tmp/sim/pcd0000d.tiff||raw"
+  "check|$repo/weights/tfgrasp_c24_d_rotmix.int8.tfg|$cornell/pcd0100d.tiff|"
+  "refuse|fp16 model|runs int8 models only|--model|$repo/weights/tfgrasp_c24_d_table.f16.tfg"
+  "refuse|blob image longer than its region|model image is larger than its region|--blob-image|$tmp/long_blob.img"
+  "refuse|blob image without its magic|no model image loaded|--blob-image|$tmp/zero.img"
+  "refuse|frame image of version 3|frame image version 3|--frame-image|$tmp/v3_frame.img"
 )
-refuse_pids=()
-for i in "${!refusals[@]}"; do
-  IFS='|' read -r name message flag file <<<"${refusals[$i]}"
-  refuse "$name" "$message" "$flag" "$file" >"$tmp/refuse$i.txt" 2>&1 &
-  refuse_pids+=($!)
+for run in "${runs[@]}"; do
+  IFS='|' read -r -a args <<<"$run"
+  spawn "${args[@]}"
 done
 
 failed=0
-for i in "${!cases[@]}"; do
+for i in "${!pids[@]}"; do
   wait "${pids[$i]}" || failed=1
-  cat "$tmp/case$i.txt"
-done
-for i in "${!refusals[@]}"; do
-  wait "${refuse_pids[$i]}" || failed=1
-  cat "$tmp/refuse$i.txt"
+  cat "${reports[$i]}"
 done
 exit $failed
