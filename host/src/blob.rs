@@ -71,8 +71,17 @@ impl AlignedBlob {
             .iter()
             .map(|(shape, t)| (*shape, t.view()))
             .collect();
-        let mut blob = Self::zeroed(encoded_len(header, &views)?);
-        write_blob(header, &views, blob.as_mut_bytes())?;
+        Self::encode_views(header, &views)
+    }
+
+    /// [`encode`](Self::encode) for elements borrowed from elsewhere (another blob's
+    /// tensors, say).
+    pub fn encode_views(
+        header: &Header,
+        tensors: &[([u32; 2], TensorData<'_>)],
+    ) -> Result<Self, WriteError> {
+        let mut blob = Self::zeroed(encoded_len(header, tensors)?);
+        write_blob(header, tensors, blob.as_mut_bytes())?;
         Ok(blob)
     }
 

@@ -17,8 +17,8 @@
 use std::collections::BTreeMap;
 
 use tfgrasp_core::blob::{
-    encode_pairs, encoded_len, write_blob, Blob, BlobError, DType, PairsError, TensorData,
-    TensorEntry, WriteError, PAIRS_MAX_COLS,
+    encode_pairs, Blob, BlobError, DType, PairsError, TensorData, TensorEntry, WriteError,
+    PAIRS_MAX_COLS,
 };
 use tfgrasp_core::config::MAP_PIXELS;
 use tfgrasp_core::preprocess::{prepare_depth, prepare_rgb, Crop, DepthFrame, RgbFrame};
@@ -71,7 +71,7 @@ pub enum PairedBlobError {
 /// Cortex-M DSP kernel multiplies in 17 instructions per 24 multiply-adds
 /// instead of 18; the same values, so the same bits from every kernel.
 /// Other tensors, the header and the order are unchanged.
-pub fn paired_blob(blob: &[u8]) -> Result<Vec<u8>, PairedBlobError> {
+pub fn paired_blob(blob: &[u8]) -> Result<AlignedBlob, PairedBlobError> {
     let aligned = AlignedBlob::from_bytes(blob);
     let parsed = Blob::parse(aligned.as_bytes()).map_err(PairedBlobError::Blob)?;
     let mut reader = parsed.tensors();
@@ -114,9 +114,7 @@ pub fn paired_blob(blob: &[u8]) -> Result<Vec<u8>, PairedBlobError> {
             Ok((entry.shape, data))
         })
         .collect::<Result<Vec<_>, PairedBlobError>>()?;
-    let mut out = vec![0u8; encoded_len(parsed.header(), &data).map_err(PairedBlobError::Write)?];
-    write_blob(parsed.header(), &data, &mut out).map_err(PairedBlobError::Write)?;
-    Ok(out)
+    AlignedBlob::encode_views(parsed.header(), &data).map_err(PairedBlobError::Write)
 }
 
 /// The blob image: header and blob.
@@ -327,14 +325,11 @@ mod tests {
         );
         let blob = std::fs::read(path).unwrap();
         let paired = paired_blob(&blob).unwrap();
-        assert_eq!(paired.len(), blob.len());
+        assert_eq!(paired.as_bytes().len(), blob.len());
+        let plain = AlignedBlob::from_bytes(&blob);
         let (a, b) = (
-            AlignedBlob::from_bytes(&blob),
-            AlignedBlob::from_bytes(&paired),
-        );
-        let (a, b) = (
-            Blob::parse(a.as_bytes()).unwrap(),
-            Blob::parse(b.as_bytes()).unwrap(),
+            Blob::parse(plain.as_bytes()).unwrap(),
+            Blob::parse(paired.as_bytes()).unwrap(),
         );
         assert_eq!(a.header(), b.header());
         let (mut ra, mut rb) = (a.tensors(), b.tensors());

@@ -504,12 +504,13 @@ fn firmware_image(args: &FirmwareImageArgs) -> Result<()> {
     let write = |out: &Path, bytes: Vec<u8>| {
         std::fs::write(out, bytes).with_context(|| format!("cannot write {}", out.display()))
     };
-    let blob = if args.plain_weights {
-        blob
+    let image = if args.plain_weights {
+        firmware::blob_image(&blob)
     } else {
-        firmware::paired_blob(&blob).with_context(|| path.display().to_string())?
+        let paired = firmware::paired_blob(&blob).with_context(|| path.display().to_string())?;
+        firmware::blob_image(paired.as_bytes())
     };
-    write(&args.blob_out, firmware::blob_image(&blob))?;
+    write(&args.blob_out, image)?;
     write(&args.frame_out, frame)
 }
 
