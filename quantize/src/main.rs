@@ -15,7 +15,8 @@ use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use tfgrasp_core::postprocess::{AngleAverage, PostParams};
-use tfgrasp_core::{DepthNorm, ExpandLayout, Grasp, Model, Precision};
+use tfgrasp_core::{DepthNorm, ExpandLayout, Model, Precision};
+use tfgrasp_host::json::GraspJson;
 use tfgrasp_host::{cli, outln};
 use tfgrasp_quantize::calibrate::{Calibrator, Method};
 use tfgrasp_quantize::checkpoint;
@@ -451,34 +452,11 @@ fn run_eval(
 }
 
 #[derive(Serialize)]
-struct JsonGrasp {
-    row: f32,
-    col: f32,
-    angle: f32,
-    length: f32,
-    width: f32,
-    quality: f32,
-}
-
-impl From<&Grasp> for JsonGrasp {
-    fn from(g: &Grasp) -> Self {
-        Self {
-            row: g.row,
-            col: g.col,
-            angle: g.angle,
-            length: g.length,
-            width: g.jaw,
-            quality: g.quality,
-        }
-    }
-}
-
-#[derive(Serialize)]
 struct JsonImage<'a> {
     id: &'a str,
     correct: bool,
     iou: f32,
-    grasp: Option<JsonGrasp>,
+    grasp: Option<GraspJson>,
 }
 
 #[derive(Serialize)]
@@ -520,7 +498,7 @@ fn json_eval<'a>(
                 id: &i.id,
                 correct: i.correct,
                 iou: i.iou,
-                grasp: i.top1.as_ref().map(JsonGrasp::from),
+                grasp: i.top1.as_ref().map(GraspJson::from),
             })
             .collect(),
     }

@@ -15,6 +15,7 @@ use anyhow::{bail, ensure, Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use serde::Serialize;
 use serde_json::json;
+use tfgrasp_host::json::GraspJson;
 use tfgrasp_host::{cli, outln};
 
 use tfgrasp::camera::{Intrinsics, PixelGrasp};
@@ -559,12 +560,8 @@ struct JsonCamera {
 
 #[derive(Serialize)]
 struct JsonGrasp {
-    row: f32,
-    col: f32,
-    angle: f32,
-    length: f32,
-    width: f32,
-    quality: f32,
+    #[serde(flatten)]
+    grasp: GraspJson,
     /// Present when intrinsics are known; null when no valid depth is near the centre.
     #[serde(skip_serializing_if = "Option::is_none")]
     camera: Option<Option<JsonCamera>>,
@@ -579,12 +576,7 @@ impl JsonGrasp {
     /// compare with the host's as text.
     fn new(g: &tfgrasp_core::Grasp, camera: Option<Option<JsonCamera>>) -> Self {
         Self {
-            row: g.row,
-            col: g.col,
-            angle: g.angle,
-            length: g.length,
-            width: g.jaw,
-            quality: g.quality,
+            grasp: g.into(),
             camera,
             fitted: None,
         }
