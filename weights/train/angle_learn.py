@@ -120,10 +120,7 @@ def train(a):
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=a.bf16):
             pred = net(x)
         loss = trainer.loss_fn([p.float() for p in pred], y, ambiguous=ambiguous)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
+        trainer.optimizer_step(net, opt, loss)
         acc, n = acc + loss.item(), n + 1
         if step % 25 == 0:
             print(json.dumps({"step": step, "loss": round(acc / n, 4),

@@ -9,6 +9,7 @@
   plane fitted to the view), so input and targets are warped alike.
 * `pyeval` (the Python scorer) agrees with `tfgrasp-quantize eval` on real checkpoints.
 * Folding `--input-scale` into the patch embedding gives the same network.
+* `optimizer_step` clips the gradient to norm 1 and leaves smaller gradients alone.
 * The best-matching-rectangle loss is the map loss where rectangles do not overlap, and
   where they do it accepts either rectangle's angle but not their mean.
 * Locality: with the pixel-shuffle PatchExpand an output pixel depends mostly on the input
@@ -153,6 +154,19 @@ def _heads(cos, sin, width, where=None):
     q = torch.rand(1, 1, data.OUT, data.OUT)
     on = torch.ones(1, 1, data.OUT, data.OUT) if where is None else where.float()[:, None]
     return [q] + [v * on for v in (cos, sin, width)]
+
+
+def test_optimizer_step_clips_the_update_to_unit_gradient_norm():
+    net = torch.nn.Linear(4, 1, bias=False)
+    torch.nn.init.zeros_(net.weight)
+    opt = torch.optim.SGD(net.parameters(), lr=1.0)
+    big = 1000.0 * net(torch.ones(1, 4)).sub(1.0).pow(2).sum()  # gradient norm 4000
+    train.optimizer_step(net, opt, big)
+    assert torch.allclose(net.weight.norm(), torch.tensor(1.0), rtol=1e-5)
+    small = 1e-3 * net(torch.ones(1, 4)).sum()  # gradient norm 2e-3: not clipped
+    before = net.weight.detach().clone()
+    train.optimizer_step(net, opt, small)
+    assert torch.allclose((before - net.weight).norm(), torch.tensor(2e-3), rtol=1e-4)
 
 
 def test_best_label_loss_is_map_loss_without_overlap():

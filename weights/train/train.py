@@ -133,6 +133,14 @@ def best_label_loss(pred, quality, masks, values, angle_weight: float = 1.0):
     return q + ang
 
 
+def optimizer_step(net: torch.nn.Module, opt: torch.optim.Optimizer, loss: torch.Tensor):
+    """One update: gradients of `loss`, clipped to norm 1, applied by `opt`."""
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+    opt.step()
+
+
 def label_batch(rects: list[np.ndarray]):
     """(quality (B, 1, H, W), masks (B, K, H, W), values (B, K, 3)) of views' rectangles,
     padded to the most rectangles K of any view with empty masks."""
@@ -295,10 +303,7 @@ def run(args) -> dict:
         else:
             y = torch.from_numpy(np.stack([data.targets(v[1]) for v in views]))
             loss = loss_fn(pred, y, args.angle_weight)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
+        optimizer_step(net, opt, loss)
         step += 1
         acc_loss += loss.item()
         acc_n += 1
