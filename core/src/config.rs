@@ -22,6 +22,8 @@ pub const MLP_RATIO: usize = 4;
 pub const GRID: usize = IMAGE_SIZE / PATCH_SIZE;
 /// Pixels in one network output map.
 pub const MAP_PIXELS: usize = IMAGE_SIZE * IMAGE_SIZE;
+/// Most input channels of any configuration (RGB-D).
+pub const MAX_INPUT_CHANNELS: usize = 4;
 /// Largest embedding width the engine accepts.
 pub const MAX_EMBED_DIM: usize = 96;
 

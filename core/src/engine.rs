@@ -5,7 +5,7 @@
 use half::f16;
 
 use crate::blob::{Blob, BlobError, Header, Precision};
-use crate::config::{ModelConfig, MAP_PIXELS};
+use crate::config::{ModelConfig, MAP_PIXELS, MAX_INPUT_CHANNELS};
 use crate::forward::{self, carve, typed, Ctx, Scales};
 use crate::grasp::Grasp;
 use crate::kernels::{Kernels, PanelGroup};
@@ -230,6 +230,10 @@ pub struct Engine<'m, 'a> {
     arena: &'a mut [u8],
     plan: MemoryPlan,
     kernels: Kernels,
+    /// Scale of each stored input channel: its own largest magnitude over 127
+    /// in int8 (1 for the float precisions), so no frame clips and a shallow
+    /// scene keeps its relief.
+    input_scales: [f32; MAX_INPUT_CHANNELS],
     channels_ready: u8,
     output_ready: bool,
 }
@@ -254,6 +258,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             arena,
             plan,
             kernels: Kernels::detect(),
+            input_scales: [1.0; MAX_INPUT_CHANNELS],
             channels_ready: 0,
             output_ready: false,
         })
@@ -353,29 +358,31 @@ impl<'m, 'a> Engine<'m, 'a> {
 
     /// Moves `count` prepared planes into input channels `first..`.
     fn with_prepared(&mut self, first: usize, count: usize) -> Result<(), EngineError> {
-        let scale = self.scales();
         let [input, prepare] = carve(self.arena, [self.plan.input, self.plan.prepare]);
         let prepared: &[f32] = &typed(prepare)[..count * MAP_PIXELS];
+        let scales = &mut self.input_scales[first..first + count];
         match self.model.weights {
             #[cfg(feature = "float")]
             Weights::F32(_) | Weights::F16(_) => {
-                store_planes::<F32>(typed(input), first, prepared, scale, &mut ())
+                store_planes::<F32>(typed(input), first, prepared, scales, &mut ())
             }
-            Weights::Int8(_) => store_planes::<Int8>(typed(input), first, prepared, scale, &mut ()),
+            Weights::Int8(_) => {
+                store_planes::<Int8>(typed(input), first, prepared, scales, &mut ())
+            }
         }
         self.output_ready = false;
         Ok(())
     }
 
     fn store_channel(&mut self, ch: usize, plane: &[f32], obs: &mut dyn Observer) {
-        let scale = self.scales();
         let [input] = carve(self.arena, [self.plan.input]);
+        let scales = &mut self.input_scales[ch..ch + 1];
         match self.model.weights {
             #[cfg(feature = "float")]
             Weights::F32(_) | Weights::F16(_) => {
-                store_planes::<F32>(typed(input), ch, plane, scale, obs)
+                store_planes::<F32>(typed(input), ch, plane, scales, obs)
             }
-            Weights::Int8(_) => store_planes::<Int8>(typed(input), ch, plane, scale, obs),
+            Weights::Int8(_) => store_planes::<Int8>(typed(input), ch, plane, scales, obs),
         }
     }
 
@@ -391,7 +398,13 @@ impl<'m, 'a> Engine<'m, 'a> {
         }
         let cfg = *self.model.config();
         let scales = Scales(self.model.activation_scales());
-        let mut ctx = Ctx::new(&self.kernels, scales, cfg.layernorm_eps, obs);
+        let mut ctx = Ctx::new(
+            &self.kernels,
+            scales,
+            &self.input_scales,
+            cfg.layernorm_eps,
+            obs,
+        );
         match &self.model.weights {
             #[cfg(feature = "float")]
             Weights::F32(net) => forward::run::<F32>(net, &cfg, &self.plan, self.arena, &mut ctx),
@@ -455,18 +468,25 @@ impl<'m, 'a> Engine<'m, 'a> {
     }
 }
 
+/// Stores `planes` (whole channels) as input channels `first..`, each at the
+/// scale of its own range, which it records in `scales` (one per plane).
 fn store_planes<N: Numerics>(
     input: &mut [N::Act],
     first: usize,
     planes: &[f32],
-    scales: Scales<'_>,
+    scales: &mut [f32],
     obs: &mut dyn Observer,
 ) {
-    let inv = 1.0 / scales.0.get(Point::Input.index()).copied().unwrap_or(1.0);
     let start = first * MAP_PIXELS;
     obs.observe(Point::Input, start, planes);
-    for (d, s) in input[start..start + planes.len()].iter_mut().zip(planes) {
-        *d = N::store(*s, inv);
+    let stored = input[start..start + planes.len()].chunks_exact_mut(MAP_PIXELS);
+    for ((dst, plane), scale) in stored.zip(planes.chunks_exact(MAP_PIXELS)).zip(scales) {
+        // An all-zero plane stores zeros whatever the scale.
+        *scale = match N::row_scale(plane) {
+            s if s > 0.0 => s,
+            _ => 1.0,
+        };
+        N::store_row(plane, 1.0 / *scale, dst);
     }
 }
 

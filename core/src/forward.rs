@@ -22,9 +22,10 @@ use crate::numerics::Numerics;
 use crate::plan::{MemoryPlan, Region, TILE_ROWS};
 use crate::points::{BlockSite, Observer, Phase, Point, Stage};
 
-/// Calibrated per-tensor scales (all 1 for the float precisions): the network
-/// input, the attention outputs and the output planes use them; every other
-/// stored tensor carries per-token scales ([`Tokens`]).
+/// Calibrated per-tensor scales (all 1 for the float precisions): the attention
+/// outputs and the output planes use them; the network input carries a scale
+/// per channel, taken from the frame itself ([`Ctx::input_scales`]), and every
+/// other stored tensor per-token scales ([`Tokens`]).
 #[derive(Clone, Copy)]
 pub(crate) struct Scales<'s>(pub &'s [f32]);
 
@@ -49,6 +50,8 @@ impl Scales<'_> {
 pub(crate) struct Ctx<'c> {
     pub kernels: &'c Kernels,
     pub scales: Scales<'c>,
+    /// Scale of each stored input channel (1 for the float precisions).
+    pub input_scales: &'c [f32],
     pub eps: f32,
     obs: &'c mut dyn Observer,
     observes: bool,
@@ -58,6 +61,7 @@ impl<'c> Ctx<'c> {
     pub fn new(
         kernels: &'c Kernels,
         scales: Scales<'c>,
+        input_scales: &'c [f32],
         eps: f32,
         obs: &'c mut dyn Observer,
     ) -> Self {
@@ -65,6 +69,7 @@ impl<'c> Ctx<'c> {
         Self {
             kernels,
             scales,
+            input_scales,
             eps,
             obs,
             observes,
@@ -1716,8 +1721,13 @@ fn patch_embed<N: Numerics>(
     let mut s0 = Tokens::<N>::new(s0, s0_scales);
     let (tile_in, tile_out): (&mut [N::KernelIn], &mut [f32]) = (typed(tile_in), typed(tile_out));
     let c = cfg.embed_dim as usize;
-    let k = cfg.input_channels() * PATCH_SIZE * PATCH_SIZE;
-    let in_scales = [ctx.scales.scale(Point::Input); TILE_ROWS];
+    let chans = cfg.input_channels();
+    let k = chans * PATCH_SIZE * PATCH_SIZE;
+    // The kernel takes one scale a row: the coarsest channel's. A finer channel
+    // (RGB-D only) is requantised to it.
+    let channel_scales = &ctx.input_scales[..chans];
+    let in_scale = channel_scales.iter().fold(0.0f32, |m, &s| m.max(s));
+    let in_scales = [in_scale; TILE_ROWS];
     let plane = IMAGE_SIZE * IMAGE_SIZE;
     let tokens = GRID * GRID;
     let mut start = 0;
@@ -1726,15 +1736,19 @@ fn patch_embed<N: Numerics>(
         for r in 0..m {
             let (tr, tc) = ((start + r) / GRID, (start + r) % GRID);
             let dst = &mut tile_in[r * k..][..k];
-            for ch in 0..cfg.input_channels() {
+            for (ch, &scale) in channel_scales.iter().enumerate() {
                 for i in 0..PATCH_SIZE {
                     let src = ch * plane + (PATCH_SIZE * tr + i) * IMAGE_SIZE + PATCH_SIZE * tc;
                     let d = (ch * PATCH_SIZE + i) * PATCH_SIZE;
-                    for (o, a) in dst[d..d + PATCH_SIZE]
+                    let row = dst[d..d + PATCH_SIZE]
                         .iter_mut()
-                        .zip(&input[src..src + PATCH_SIZE])
-                    {
-                        *o = N::act_to_kernel(*a);
+                        .zip(&input[src..src + PATCH_SIZE]);
+                    if scale == in_scale {
+                        row.for_each(|(o, a)| *o = N::act_to_kernel(*a));
+                    } else {
+                        row.for_each(|(o, a)| {
+                            *o = N::to_kernel(N::load(*a, scale), 1.0 / in_scale)
+                        });
                     }
                 }
             }

@@ -43,7 +43,9 @@ const BLOCKS: usize = crate::config::BLOCKS_PER_STAGE;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Point {
-    /// The normalised network input, `(C_in, 224, 224)`.
+    /// The normalised network input, `(C_in, 224, 224)`. Its blob scale is
+    /// the calibration images' range, for reference: the int8 engine stores
+    /// each frame's channels at their own range.
     Input,
     /// Patch embedding after its LayerNorm: `skip[0]`.
     PatchEmbed,

@@ -2,8 +2,9 @@
 //! activation point, and choose each point's int8 scale.
 //!
 //! The engine gives most int8 tensors per-token or per-row scales of their own
-//! (see `tfgrasp_core::numerics`); calibrated per-tensor scales remain for the
-//! network input, the attention outputs and the quality and width planes.
+//! (see `tfgrasp_core::numerics`), and the network input a scale per channel
+//! from the frame itself; calibrated per-tensor scales remain for the attention
+//! outputs and the quality and width planes (the input's is recorded too).
 //! Three methods choose them:
 //! - [`Method::MinMax`]: the scale covers the largest magnitude seen. Nothing
 //!   clips, but one outlier coarsens the whole tensor.
@@ -14,8 +15,8 @@
 //!   step^2 / 12), searched over the histogram's bin edges. It clips only
 //!   where that pays off in error, not at a fixed rank.
 //!
-//! The network input and the quality and width planes always use min-max:
-//! clipping there would show up as a hard limit on depth or on the grasps.
+//! The quality and width planes (and the recorded input range) always use
+//! min-max: clipping there would show up as a hard limit on the grasps.
 //! Magnitudes are binned log-spaced (64 bins a decade from 1e-6), so the
 //! statistics of any number of images take fixed memory.
 

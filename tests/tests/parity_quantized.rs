@@ -4,7 +4,7 @@ mod common;
 
 use common::*;
 use tfgrasp_core::postprocess::PostParams;
-use tfgrasp_core::{Engine, Grasp, Model, Precision};
+use tfgrasp_core::{Engine, Grasp, Model, Plane, Precision};
 use tfgrasp_host::blob::AlignedBlob;
 use tfgrasp_quantize::calibrate::{Calibrator, Method};
 
@@ -17,6 +17,9 @@ const INT8_MIN_COSINE: f64 = 0.99;
 const INT8_MAX_PIXELS: f32 = 3.0;
 /// ... and this angle (radians, modulo pi).
 const INT8_MAX_ANGLE: f32 = 0.1;
+/// Or int8's top-1 is a peak that f32 rates within this fraction of its own
+/// best: with two near-equal peaks either is f32's grasp too.
+const INT8_TIED_PEAK: f32 = 0.01;
 
 fn samples(folder: &str) -> Vec<String> {
     meta(folder)["samples"]
@@ -31,16 +34,31 @@ fn fixtures(folder: &str, sample: &str) -> std::collections::HashMap<String, Fix
     read_tensors(&reference(folder).join(format!("{sample}_activations.safetensors")))
 }
 
-fn top1(model: &Model<'_>, input: &[f32]) -> Option<Grasp> {
+/// Runs `model` on `input`, detects grasps, and hands the engine and the
+/// top-1 grasp to `then`.
+fn detected<R>(
+    model: &Model<'_>,
+    input: &[f32],
+    then: impl FnOnce(&Engine<'_, '_>, Option<Grasp>) -> R,
+) -> R {
     let mut arena = vec![0u8; model.plan().arena_bytes()];
     let mut engine = Engine::new(model, &mut arena).unwrap();
     engine.set_input(input).unwrap();
     engine.infer().unwrap();
-    engine
-        .detect::<1>(&PostParams::REFERENCE)
-        .unwrap()
-        .first()
-        .copied()
+    let grasps = engine.detect::<1>(&PostParams::REFERENCE).unwrap();
+    then(&engine, grasps.first().copied())
+}
+
+fn top1(model: &Model<'_>, input: &[f32]) -> Option<Grasp> {
+    detected(model, input, |_, best| best)
+}
+
+/// The blurred quality `model` gives `input` at the centre of `grasp`.
+fn quality_at(model: &Model<'_>, input: &[f32], grasp: &Grasp) -> f32 {
+    let pixel = grasp.row as usize * 224 + grasp.col as usize;
+    detected(model, input, |engine, _| {
+        engine.map_value(Plane::Quality, pixel).unwrap()
+    })
 }
 
 #[test]
@@ -117,9 +135,17 @@ fn check_int8(folder: &str, calibration: &[Vec<f32>], check_grasps: bool) {
             let px = (a.row - b.row).abs().max((a.col - b.col).abs());
             let da = angle_diff(a.angle, b.angle);
             println!("int8 {folder}/{sample}: top-1 off by {px} px, {da:.4} rad");
+            let q = quality_at(&f32_model, &fx["input"].data, &b);
+            println!(
+                "  f32 quality {:.5} at its top-1, {q:.5} at int8's",
+                a.quality
+            );
+            let same_grasp = px <= INT8_MAX_PIXELS && da <= INT8_MAX_ANGLE;
+            let tied_peak = q >= a.quality * (1.0 - INT8_TIED_PEAK);
             assert!(
-                px <= INT8_MAX_PIXELS && da <= INT8_MAX_ANGLE,
-                "int8 {folder}/{sample}: {px} px, {da} rad"
+                same_grasp || tied_peak,
+                "int8 {folder}/{sample}: {px} px, {da} rad, f32 quality there {q} of {}",
+                a.quality
             );
         }
     }
@@ -147,4 +173,56 @@ fn int8_random_rgbd_tracks_f32() {
         .map(|s| fixtures(folder, s)["input"].data.clone())
         .collect();
     check_int8(folder, &inputs, false);
+}
+
+/// int8: least cosine similarity of the patch embedding with f32 at any input range.
+const INT8_PATCH_EMBED_MIN_COSINE: f64 = 0.9999;
+
+/// A frame outside the calibration images' range (ten times shallower, three
+/// and ten times deeper) tracks f32 in int8 as well as one inside it: the engine
+/// stores the input at the frame's own range, so a deep frame does not clip and
+/// a shallow one keeps its relief (its patch-embedding error shrinks with it).
+#[test]
+fn int8_input_follows_the_frames_range() {
+    let folder = "trained_c24_d_cornell01";
+    let int8_blob = minmax_int8(folder, &cornell_calibration_inputs(8, &samples(folder)));
+    let int8 = Model::from_bytes(int8_blob.as_bytes()).unwrap();
+    let f32_blob = blob(folder, Precision::F32, None);
+    let f32_model = Model::from_bytes(f32_blob.as_bytes()).unwrap();
+    let sample = &samples(folder)[0];
+    let mut embed_err = Vec::new();
+    for factor in [1.0f32, 0.1, 3.0, 10.0] {
+        let mut fx = fixtures(folder, sample);
+        for v in &mut fx.get_mut("input").unwrap().data {
+            *v *= factor;
+        }
+        let (reference, _) = run_recorded(&f32_model, &fx);
+        let (quantized, _) = run_recorded(&int8, &fx);
+        let (a, b) = (
+            &quantized.tensors["patch_embed"],
+            &reference.tensors["patch_embed"],
+        );
+        let (c, e) = (cosine(a, b), max_abs(a, b));
+        println!(
+            "int8 {folder}/{sample} input x{factor} patch_embed: cosine {c:.6}, max abs {e:.4}"
+        );
+        assert!(
+            c >= INT8_PATCH_EMBED_MIN_COSINE,
+            "input x{factor} patch_embed: cosine {c:.6}"
+        );
+        embed_err.push(e);
+        for head in HEADS {
+            let c = cosine(&quantized.tensors[head], &reference.tensors[head]);
+            assert!(
+                c >= INT8_MIN_COSINE,
+                "input x{factor} {head}: cosine {c:.5}"
+            );
+        }
+    }
+    assert!(
+        embed_err[1] <= 0.5 * embed_err[0],
+        "a ten times shallower frame: patch-embedding error {:.4} against {:.4}",
+        embed_err[1],
+        embed_err[0]
+    );
 }
