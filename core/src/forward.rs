@@ -1727,6 +1727,7 @@ fn patch_embed<N: Numerics>(
     // (RGB-D only) is requantised to it.
     let channel_scales = &ctx.input_scales[..chans];
     let in_scale = channel_scales.iter().fold(0.0f32, |m, &s| m.max(s));
+    let inv_in_scale = 1.0 / in_scale;
     let in_scales = [in_scale; TILE_ROWS];
     let plane = IMAGE_SIZE * IMAGE_SIZE;
     let tokens = GRID * GRID;
@@ -1746,9 +1747,7 @@ fn patch_embed<N: Numerics>(
                     if scale == in_scale {
                         row.for_each(|(o, a)| *o = N::act_to_kernel(*a));
                     } else {
-                        row.for_each(|(o, a)| {
-                            *o = N::to_kernel(N::load(*a, scale), 1.0 / in_scale)
-                        });
+                        row.for_each(|(o, a)| *o = N::to_kernel(N::load(*a, scale), inv_in_scale));
                     }
                 }
             }

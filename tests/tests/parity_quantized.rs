@@ -3,6 +3,7 @@
 mod common;
 
 use common::*;
+use tfgrasp_core::config::IMAGE_SIZE;
 use tfgrasp_core::postprocess::PostParams;
 use tfgrasp_core::{Engine, Grasp, Model, Plane, Precision};
 use tfgrasp_host::blob::AlignedBlob;
@@ -53,11 +54,11 @@ fn top1(model: &Model<'_>, input: &[f32]) -> Option<Grasp> {
     detected(model, input, |_, best| best)
 }
 
-/// The blurred quality `model` gives `input` at the centre of `grasp`.
-fn quality_at(model: &Model<'_>, input: &[f32], grasp: &Grasp) -> f32 {
-    let pixel = grasp.row as usize * 224 + grasp.col as usize;
-    detected(model, input, |engine, _| {
-        engine.map_value(Plane::Quality, pixel).unwrap()
+/// `model`'s top-1 grasp on `input` and its blurred quality at the centre of `other`.
+fn top1_and_quality_at(model: &Model<'_>, input: &[f32], other: &Grasp) -> (Option<Grasp>, f32) {
+    let pixel = other.row as usize * IMAGE_SIZE + other.col as usize;
+    detected(model, input, |engine, best| {
+        (best, engine.map_value(Plane::Quality, pixel).unwrap())
     })
 }
 
@@ -130,12 +131,12 @@ fn check_int8(folder: &str, calibration: &[Vec<f32>], check_grasps: bool) {
             );
         }
         if check_grasps {
-            let a = top1(&f32_model, &fx["input"].data).expect("f32 grasp");
             let b = top1(&int8, &fx["input"].data).expect("int8 grasp");
+            let (a, q) = top1_and_quality_at(&f32_model, &fx["input"].data, &b);
+            let a = a.expect("f32 grasp");
             let px = (a.row - b.row).abs().max((a.col - b.col).abs());
             let da = angle_diff(a.angle, b.angle);
             println!("int8 {folder}/{sample}: top-1 off by {px} px, {da:.4} rad");
-            let q = quality_at(&f32_model, &fx["input"].data, &b);
             println!(
                 "  f32 quality {:.5} at its top-1, {q:.5} at int8's",
                 a.quality
